@@ -1,0 +1,28 @@
+"""Argument helpers shared by the sub-commands."""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+
+from shapegrasp.errors import DeviceError
+
+
+def add_device(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda[:N]")
+
+
+def resolve_device(name: str) -> torch.device:
+    """The requested device, or a clear error when it is not available."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise DeviceError(f"unknown device {name!r}; use cpu or cuda") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise DeviceError("CUDA was requested (--device cuda) but no CUDA device is available")
+    if dev.type not in ("cpu", "cuda"):
+        raise DeviceError(f"unsupported device {name!r}; use cpu or cuda")
+    return dev

@@ -1,0 +1,52 @@
+"""``shapegrasp grippers`` and ``shapegrasp gripper show``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from shapegrasp.grippers import builtin_names, load_gripper
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("grippers", help="list the built-in grippers")
+    p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+    p.set_defaults(func=cmd_list)
+
+    g = sub.add_parser("gripper", help="inspect a gripper")
+    gsub = g.add_subparsers(dest="gripper_command", metavar="ACTION", required=True)
+    s = gsub.add_parser("show", help="draw each preshape's surfaces and TCP from three views")
+    s.add_argument("name", help="built-in gripper name or a .yaml/.toml description file")
+    s.add_argument("--png", required=True, help="output picture")
+    s.set_defaults(func=cmd_show)
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    rows = []
+    for name in builtin_names():
+        g = load_gripper(name)
+        rows.append(
+            {
+                "name": name,
+                "preshapes": [p.name for p in g.preshapes],
+                "max_opening_m": round(g.max_opening, 4),
+                "model": g.description.model,
+            }
+        )
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        for r in rows:
+            print(f"{r['name']:<8} {len(r['preshapes']):>2} preshapes  opening <= {r['max_opening_m'] * 100:.1f} cm  ({r['model']})")
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from shapegrasp.viz import draw_gripper
+
+    g = load_gripper(args.name)
+    path = draw_gripper(g, args.png)
+    for p in g.preshapes:
+        print(f"{p.name:<10} G={len(p.points_G):>5} S={len(p.points_S):>4} TCP=({p.tcp[0]:+.3f}, {p.tcp[1]:+.3f}, {p.tcp[2]:+.3f}) m")
+    print(f"wrote {path}")
+    return 0

@@ -1,0 +1,48 @@
+"""Point-cloud operations shared by grippers, planners and the harness."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["voxel_downsample", "crop_box"]
+
+
+def voxel_downsample(
+    points: np.ndarray, voxel: float, normals: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Average the points (and normals) that fall in each cubic voxel of edge ``voxel`` metres.
+
+    Deterministic: voxels come out sorted by their integer coordinates.
+
+    Args:
+        points: ``(N, 3)``.
+        voxel: edge length in metres (> 0).
+        normals: optional ``(N, 3)`` unit normals, averaged and renormalised per voxel.
+
+    Returns:
+        ``(M, 3)`` points and ``(M, 3)`` normals (or None).
+    """
+    if voxel <= 0:
+        raise ValueError("voxel must be positive")
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) == 0:
+        return points.reshape(0, 3), (None if normals is None else np.zeros((0, 3)))
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    out = np.zeros((len(counts), 3))
+    np.add.at(out, inverse, points)
+    out /= counts[:, None]
+    out_n = None
+    if normals is not None:
+        out_n = np.zeros((len(counts), 3))
+        np.add.at(out_n, inverse, np.asarray(normals, dtype=np.float64))
+        out_n /= np.maximum(np.linalg.norm(out_n, axis=1, keepdims=True), 1e-12)
+    return out, out_n
+
+
+def crop_box(points: np.ndarray, lo, hi) -> np.ndarray:
+    """Boolean mask of the points inside the axis-aligned box ``[lo, hi]``."""
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    return np.all((points >= lo) & (points <= hi), axis=1)

@@ -1,0 +1,29 @@
+# Barrett BH8 hand, modelled from primitives (barrett_bh8.xml documents the dimensions).
+name: barrett
+model: shapegrasp:barrett_bh8.xml
+root_body: bh_palm
+root_pose: [0, 0, 0, 1, 0, 0, 0]
+grasp_center: [0, 0, 0.14]
+inner_cos: 0.4
+inner_max_distance: 0.11
+surface_voxel: 0.008
+full_voxel: 0.008
+sdf_voxel: 0.003
+max_opening: 0.09
+friction: 1.0
+couplings:
+  - {joint: spread_2, follows: spread_1, ratio: 1.0}
+  - {joint: dist_1, follows: prox_1, ratio: 0.3333}
+  - {joint: dist_2, follows: prox_2, ratio: 0.3333}
+  - {joint: dist_3, follows: prox_3, ratio: 0.3333}
+actuation:
+  joints: [spread_1, prox_1, prox_2, prox_3]
+  closed: {prox_1: 2.44, prox_2: 2.44, prox_3: 2.44}   # spread holds its preshape value
+  kp: 8.0                     # N·m/rad
+  force_limit: 2.0            # N·m
+  damping: 0.0
+preshapes:
+  # Fingers 1 and 2 side by side against finger 3: a wide power wrap.
+  - {name: wrap, joints: {spread_1: 0.0, spread_2: 0.0, prox_1: 0.15, prox_2: 0.15, prox_3: 0.15, dist_1: 0.05, dist_2: 0.05, dist_3: 0.05}}
+  # Fingers spread by 60 degrees each: a tripod around rounder objects.
+  - {name: tripod, joints: {spread_1: 1.0472, spread_2: 1.0472, prox_1: 0.15, prox_2: 0.15, prox_3: 0.15, dist_1: 0.05, dist_2: 0.05, dist_3: 0.05}}

@@ -1,0 +1,25 @@
+# Kinova KG3 three-finger hand: MJCF and meshes from dm_control/third_party/kinova.
+# In jaco_hand.xml the fingers point along the hand body's -z; turning the body half a turn about
+# y makes the approach +z and keeps finger 1 on +y, fingers 2 and 3 on -y (closing along y).
+name: kg3
+model: dm_control:third_party/kinova/jaco_hand.xml
+root_body: hand
+root_pose: [0, 0, 0, 0, 0, 1, 0]
+grasp_center: [0, 0, 0.17]
+inner_cos: 0.4
+inner_max_distance: 0.10
+surface_voxel: 0.006
+full_voxel: 0.007
+sdf_voxel: 0.0025
+max_opening: 0.10
+friction: 1.0
+actuation:
+  joints: [finger_1, finger_2, finger_3]
+  closed: {finger_1: 1.35, finger_2: 1.35, finger_3: 1.35}
+  kp: 10.0                    # N·m/rad
+  force_limit: 1.5            # N·m
+  damping: 0.0
+preshapes:
+  - {name: open,  joints: {finger_1: 0.25, finger_2: 0.25, finger_3: 0.25}}
+  - {name: half,  joints: {finger_1: 0.55, finger_2: 0.55, finger_3: 0.55}}
+  - {name: narrow, joints: {finger_1: 0.85, finger_2: 0.85, finger_3: 0.85}}

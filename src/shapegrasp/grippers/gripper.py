@@ -1,0 +1,388 @@
+"""Grippers as data: a :class:`Gripper` made of :class:`Preshape` s (thesis §3.3.1, Figure 3.1).
+
+For every preshape (a fixed finger configuration) the build derives, from the MuJoCo model of the
+description:
+
+* ``G`` — the full surface cloud of the hand (the outer surface of the union of its convex parts);
+* ``S`` — the inner contact surface: points of ``G`` that face the grasp centre and can see it
+  (palm and finger surfaces that face the grasp region);
+* the TCP, the centroid of ``S``;
+* the SDF grid of the hand (negative inside), and a nearest-``S`` index field used by the
+  collision gradient (eq. 3.7).
+
+The result is cached on disk keyed by a hash of the description and its files.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from scipy.spatial import cKDTree
+
+from shapegrasp.errors import GripperError
+from shapegrasp.geometry.cloud import voxel_downsample
+from shapegrasp.geometry.grid import GridSpec, trilinear
+from shapegrasp.grippers.description import GripperDescription, load_description
+from shapegrasp.grippers.model import GeomPart, hand_model, joint_qpos, preshape_parts
+from shapegrasp.grippers.sdf import compose_preshape_sdf, hull_planes, part_sdf_grid, segment_hits_hull
+
+__all__ = ["Preshape", "Gripper", "GripperTensors", "load_gripper", "cache_dir"]
+
+BUILD_VERSION = 3  # bump when the derived data changes meaning
+
+
+def cache_dir() -> Path:
+    """Where derived gripper data is cached: ``$SHAPEGRASP_CACHE`` or ``~/.cache/shapegrasp``."""
+    root = os.environ.get("SHAPEGRASP_CACHE")
+    return Path(root).expanduser() if root else Path.home() / ".cache" / "shapegrasp"
+
+
+@dataclass
+class Preshape:
+    """One finger configuration with its derived geometry (gripper frame, metres)."""
+
+    name: str
+    index: int  # position in the gripper's preshape list
+    joints: dict[str, float]  # finger joint values (rad or m)
+    points_G: np.ndarray  # (Ng, 3) full surface
+    normals_G: np.ndarray  # (Ng, 3) outward unit normals
+    points_S: np.ndarray  # (Ns, 3) inner contact surface
+    normals_S: np.ndarray  # (Ns, 3)
+    tcp: np.ndarray  # (3,) tool centre point = centroid of S
+    grasp_center: np.ndarray  # (3,) the point S was chosen to face
+    hull_points: np.ndarray  # (Nh, 3) vertices of the convex hull of G (extreme points)
+    sdf: np.ndarray  # (nz, ny, nx) float32 on Gripper.sdf_grid
+    part_poses: dict[str, np.ndarray] = field(default_factory=dict)  # geom name -> T_grip_part (7,)
+
+
+@dataclass
+class GripperTensors:
+    """Batched, padded tensors of all preshapes, as the planners consume them.
+
+    ``P`` preshapes; clouds padded to the longest with zero weight.
+    """
+
+    S: torch.Tensor  # (P, Ns, 3) inner surface
+    S_w: torch.Tensor  # (P, Ns) 1 for real points, 0 for padding
+    G: torch.Tensor  # (P, Ng, 3) full surface
+    G_w: torch.Tensor  # (P, Ng)
+    hull: torch.Tensor  # (P, Nh, 3) extreme points of G (padding repeats a real vertex)
+    tcp: torch.Tensor  # (P, 3)
+    sdf: torch.Tensor  # (P, nz, ny, nx)
+    sdf_grid: GridSpec
+    nn_index: torch.Tensor  # (P, mz, my, mx) int64: index into S of the nearest inner-surface point
+    nn_grid: GridSpec
+
+
+class Gripper:
+    """A gripper: its description, its preshapes and their SDF grids."""
+
+    def __init__(
+        self,
+        description: GripperDescription,
+        preshapes: list[Preshape],
+        sdf_grid: GridSpec,
+        nn_grid: GridSpec,
+        nn_index: np.ndarray,
+        build_seconds: float = 0.0,
+        from_cache: bool = False,
+    ):
+        self.description = description
+        self.preshapes = preshapes
+        self.sdf_grid = sdf_grid
+        self.nn_grid = nn_grid
+        self.nn_index = nn_index  # (P, mz, my, mx) int32
+        self.build_seconds = build_seconds
+        self.from_cache = from_cache
+        self._tensors: dict[tuple, GripperTensors] = {}
+
+    @property
+    def name(self) -> str:
+        return self.description.name
+
+    def __len__(self) -> int:
+        return len(self.preshapes)
+
+    def __repr__(self) -> str:
+        return f"Gripper({self.name!r}, preshapes={[p.name for p in self.preshapes]})"
+
+    @property
+    def max_opening(self) -> float:
+        if self.description.max_opening is not None:
+            return float(self.description.max_opening)
+        return float(max(_free_width(p, self.sdf_grid) for p in self.preshapes))
+
+    def tensors(self, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32) -> GripperTensors:
+        """Stacked tensors of all preshapes on ``device`` (memoised)."""
+        key = (str(device), dtype)
+        if key not in self._tensors:
+            self._tensors[key] = _stack(self, torch.device(device), dtype)
+        return self._tensors[key]
+
+    def sdf(self, points_grip: torch.Tensor, preshape: torch.Tensor) -> torch.Tensor:
+        """SDF (metres, negative inside) of points in the gripper frame.
+
+        Args:
+            points_grip: ``(B, N, 3)``.
+            preshape: ``(B,)`` preshape index of each batch entry.
+        """
+        t = self.tensors(points_grip.device, points_grip.dtype)
+        return trilinear(t.sdf[preshape], t.sdf_grid, points_grip)
+
+
+def _free_width(p: Preshape, spec: GridSpec) -> float:
+    """Largest free span along y through the TCP (a 0.5 mm scan of the SDF)."""
+    ys = np.arange(-0.15, 0.15, 0.0005)
+    pts = np.stack([np.full_like(ys, p.tcp[0]), ys, np.full_like(ys, p.tcp[2])], axis=1)
+    vals = trilinear(torch.as_tensor(p.sdf, dtype=torch.float64)[None], spec, torch.as_tensor(pts)[None])[0].numpy()
+    free = vals > 0
+    # the free run that contains y = tcp_y
+    i0 = int(np.argmin(np.abs(ys - p.tcp[1])))
+    if not free[i0]:
+        return 0.0
+    lo = i0
+    while lo > 0 and free[lo - 1]:
+        lo -= 1
+    hi = i0
+    while hi < len(ys) - 1 and free[hi + 1]:
+        hi += 1
+    return float(ys[hi] - ys[lo])
+
+
+def _stack(g: Gripper, device: torch.device, dtype: torch.dtype) -> GripperTensors:
+    P = len(g.preshapes)
+
+    def pad(arrs: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
+        n = max(len(a) for a in arrs)
+        out = np.zeros((P, n, 3))
+        w = np.zeros((P, n))
+        for i, a in enumerate(arrs):
+            out[i, : len(a)] = a
+            out[i, len(a) :] = a[0]
+            w[i, : len(a)] = 1.0
+        return torch.as_tensor(out, dtype=dtype, device=device), torch.as_tensor(w, dtype=dtype, device=device)
+
+    S, S_w = pad([p.points_S for p in g.preshapes])
+    G, G_w = pad([p.points_G for p in g.preshapes])
+    hull, _ = pad([p.hull_points for p in g.preshapes])
+    return GripperTensors(
+        S=S,
+        S_w=S_w,
+        G=G,
+        G_w=G_w,
+        hull=hull,
+        tcp=torch.as_tensor(np.stack([p.tcp for p in g.preshapes]), dtype=dtype, device=device),
+        sdf=torch.as_tensor(np.stack([p.sdf for p in g.preshapes]), dtype=dtype, device=device),
+        sdf_grid=g.sdf_grid,
+        nn_index=torch.as_tensor(g.nn_index.astype(np.int64), device=device),
+        nn_grid=g.nn_grid,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# building
+
+
+def _transform_np(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    w, x, y, z = pose[3:]
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return pts @ R.T + pose[:3]
+
+
+def _rotate_np(pose: np.ndarray, vecs: np.ndarray) -> np.ndarray:
+    return _transform_np(np.concatenate([np.zeros(3), pose[3:]]), vecs)
+
+
+def _surface(parts: list[GeomPart], voxel: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Outer surface of the union of the parts: dense samples, minus those inside another part."""
+    rng = np.random.default_rng(seed)
+    pts, nrm, owner = [], [], []
+    for k, part in enumerate(parts):
+        count = int(np.ceil(part.hull.area / (voxel * voxel) * 6)) + 16
+        p, fi = trimesh.sample.sample_surface(part.hull, count, seed=int(rng.integers(1 << 31)))
+        pts.append(_transform_np(part.pose, np.asarray(p)))
+        nrm.append(_rotate_np(part.pose, np.asarray(part.hull.face_normals[fi])))
+        owner.append(np.full(len(p), k))
+    P, N, O = np.concatenate(pts), np.concatenate(nrm), np.concatenate(owner)
+    keep = np.ones(len(P), dtype=bool)
+    for k, part in enumerate(parts):
+        n, d = hull_planes(part.hull)
+        local = _transform_np(_inverse_pose(part.pose), P)
+        inside = (local @ n.T - d).max(axis=1) < -0.5e-3
+        keep &= ~(inside & (O != k))
+    return voxel_downsample(P[keep], voxel, N[keep])
+
+
+def _inverse_pose(pose: np.ndarray) -> np.ndarray:
+    qinv = np.array([pose[3], -pose[4], -pose[5], -pose[6]])
+    t = -_rotate_np(np.concatenate([np.zeros(3), qinv]), pose[None, :3])[0]
+    return np.concatenate([t, qinv])
+
+
+def _inner_surface(
+    parts: list[GeomPart], pts: np.ndarray, nrm: np.ndarray, center: np.ndarray, cos_min: float, max_dist: float
+) -> np.ndarray:
+    """Mask of the surface points that face ``center`` and see it unobstructed."""
+    to_c = center - pts
+    dist = np.linalg.norm(to_c, axis=1)
+    facing = np.einsum("ij,ij->i", nrm, to_c) > cos_min * dist
+    mask = facing & (dist <= max_dist)
+    for part in parts:
+        local_c = _transform_np(_inverse_pose(part.pose), center[None])[0]
+        n, d = hull_planes(part.hull)
+        if (local_c @ n.T - d).max() < 0:
+            raise GripperError(f"grasp centre {center.tolist()} lies inside part {part.name!r}")
+        local_p = _transform_np(_inverse_pose(part.pose), pts[mask])
+        hit = segment_hits_hull(part.hull, local_c, local_p, stop_before=1.5e-3)
+        idx = np.nonzero(mask)[0]
+        mask[idx[hit]] = False
+    return mask
+
+
+def _build(desc: GripperDescription) -> Gripper:
+    t0 = time.perf_counter()
+    model = hand_model(desc)
+    part_grids = {}
+    posed: list[tuple[list[GeomPart], np.ndarray]] = []
+    for spec_p in desc.preshapes:
+        qpos = joint_qpos(model, desc, spec_p.joints)
+        parts = preshape_parts(model, qpos)
+        posed.append((parts, qpos))
+        for part in parts:
+            if part.key not in part_grids:
+                part_grids[part.key] = part_sdf_grid(part.hull, desc.sdf_voxel, margin=2 * desc.sdf_voxel)
+
+    pres: list[Preshape] = []
+    all_pts = []
+    for i, (spec_p, (parts, _)) in enumerate(zip(desc.preshapes, posed)):
+        G, nG = _surface(parts, desc.full_voxel, seed=i)
+        Sd, nSd = _surface(parts, desc.surface_voxel, seed=100 + i)
+        center = np.asarray(spec_p.grasp_center or desc.grasp_center, dtype=np.float64)
+        mask = _inner_surface(parts, Sd, nSd, center, desc.inner_cos, desc.inner_max_distance)
+        if mask.sum() < 8:
+            raise GripperError(
+                f"gripper {desc.name!r} preshape {spec_p.name!r}: only {int(mask.sum())} inner-surface points; "
+                "check grasp_center, inner_cos and inner_max_distance"
+            )
+        S, nS = Sd[mask], nSd[mask]
+        hull_pts = np.asarray(trimesh.convex.convex_hull(G).vertices)
+        pres.append(
+            Preshape(
+                name=spec_p.name,
+                index=i,
+                joints=dict(spec_p.joints),
+                points_G=G,
+                normals_G=nG,
+                points_S=S,
+                normals_S=nS,
+                tcp=S.mean(axis=0),
+                grasp_center=center,
+                hull_points=hull_pts,
+                sdf=np.zeros(0, dtype=np.float32),
+                part_poses={p.name: p.pose for p in parts},
+            )
+        )
+        all_pts.append(G)
+    allp = np.concatenate(all_pts)
+    sdf_grid = GridSpec.around(allp.min(0), allp.max(0), desc.sdf_voxel, desc.sdf_margin)
+    for p, (parts, _) in zip(pres, posed):
+        p.sdf = compose_preshape_sdf([(part_grids[pt.key], pt.pose) for pt in parts], sdf_grid)
+    # Nearest inner-surface point for the collision gradient: a coarser grid is plenty.
+    nn_grid = GridSpec.around(allp.min(0), allp.max(0), 2 * desc.sdf_voxel, desc.sdf_margin)
+    centers = nn_grid.cell_centers().reshape(-1, 3).numpy()
+    nn = np.stack(
+        [cKDTree(p.points_S).query(centers)[1].reshape(nn_grid.shape[::-1]).astype(np.int32) for p in pres]
+    )
+    return Gripper(desc, pres, sdf_grid, nn_grid, nn, build_seconds=time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------------------------------
+# caching
+
+_ARRAYS = ("points_G", "normals_G", "points_S", "normals_S", "tcp", "grasp_center", "hull_points", "sdf")
+
+
+def _save(g: Gripper, path: Path) -> None:
+    arrays: dict[str, np.ndarray] = {"nn_index": g.nn_index}
+    meta = {
+        "version": BUILD_VERSION,
+        "sdf_grid": g.sdf_grid.to_dict(),
+        "nn_grid": g.nn_grid.to_dict(),
+        "build_seconds": g.build_seconds,
+        "preshapes": [],
+    }
+    for p in g.preshapes:
+        for a in _ARRAYS:
+            arrays[f"{p.index}/{a}"] = getattr(p, a)
+        for k, v in p.part_poses.items():
+            arrays[f"{p.index}/part/{k}"] = v
+        meta["preshapes"].append({"name": p.name, "joints": p.joints, "parts": list(p.part_poses)})
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def _load(desc: GripperDescription, path: Path) -> Gripper | None:
+    try:
+        with np.load(path) as z:
+            meta = json.loads(bytes(z["meta"]).decode())
+            if meta.get("version") != BUILD_VERSION:
+                return None
+            pres = []
+            for i, pm in enumerate(meta["preshapes"]):
+                kw = {a: z[f"{i}/{a}"] for a in _ARRAYS}
+                poses = {k: z[f"{i}/part/{k}"] for k in pm["parts"]}
+                pres.append(Preshape(name=pm["name"], index=i, joints=pm["joints"], part_poses=poses, **kw))
+            nn = z["nn_index"]
+    except (OSError, KeyError, ValueError):
+        return None
+    return Gripper(
+        desc,
+        pres,
+        GridSpec.from_dict(meta["sdf_grid"]),
+        GridSpec.from_dict(meta["nn_grid"]),
+        nn,
+        build_seconds=meta.get("build_seconds", 0.0),
+        from_cache=True,
+    )
+
+
+_MEMO: dict[str, Gripper] = {}
+
+
+def load_gripper(name_or_desc: str | Path | GripperDescription, use_cache: bool = True) -> Gripper:
+    """Load a gripper by built-in name, description file, or description object.
+
+    Derived data is read from the on-disk cache when present, else built (a few seconds) and cached.
+    """
+    desc = name_or_desc if isinstance(name_or_desc, GripperDescription) else load_description(name_or_desc)
+    key = f"{desc.name}-{desc.cache_key()}-v{BUILD_VERSION}"
+    if use_cache and key in _MEMO:
+        return _MEMO[key]
+    path = cache_dir() / "grippers" / f"{key}.npz"
+    g = _load(desc, path) if use_cache and path.is_file() else None
+    if g is None:
+        g = _build(desc)
+        if use_cache:
+            try:
+                _save(g, path)
+            except OSError:
+                pass  # a read-only cache is not an error; the gripper is still usable
+    if use_cache:
+        _MEMO[key] = g
+    return g
