@@ -18,6 +18,7 @@ from shapegrasp.errors import ShapegraspError
 # Modules that contribute sub-commands, in the order they are listed in --help.
 COMMAND_MODULES = (
     "shapegrasp.cli.gripper_cmd",
+    "shapegrasp.cli.cloud_cmd",
 )
 
 

@@ -35,7 +35,11 @@ from shapegrasp.grippers.sdf import compose_preshape_sdf, hull_planes, part_sdf_
 
 __all__ = ["Preshape", "Gripper", "GripperTensors", "load_gripper", "cache_dir"]
 
-BUILD_VERSION = 3  # bump when the derived data changes meaning
+BUILD_VERSION = 5  # bump when the derived data changes meaning
+# Distances are exact (up to trilinear interpolation) within this band around each part; farther
+# out a part's grid reads its border value plus the distance to the grid box, an overestimate that
+# is still larger than the band, which is all a collision test needs.
+SDF_BAND = 0.01
 
 
 def cache_dir() -> Path:
@@ -70,6 +74,7 @@ class GripperTensors:
     """
 
     S: torch.Tensor  # (P, Ns, 3) inner surface
+    S_n: torch.Tensor  # (P, Ns, 3) its outward unit normals
     S_w: torch.Tensor  # (P, Ns) 1 for real points, 0 for padding
     G: torch.Tensor  # (P, Ng, 3) full surface
     G_w: torch.Tensor  # (P, Ng)
@@ -119,11 +124,17 @@ class Gripper:
             return float(self.description.max_opening)
         return float(max(_free_width(p, self.sdf_grid) for p in self.preshapes))
 
-    def tensors(self, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32) -> GripperTensors:
-        """Stacked tensors of all preshapes on ``device`` (memoised)."""
-        key = (str(device), dtype)
+    def tensors(
+        self, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32, max_inner: int | None = None
+    ) -> GripperTensors:
+        """Stacked tensors of all preshapes on ``device`` (memoised).
+
+        ``max_inner`` caps the inner-surface points per preshape by farthest-point sampling, which
+        keeps S evenly spread while bounding the work per particle.
+        """
+        key = (str(device), dtype, max_inner)
         if key not in self._tensors:
-            self._tensors[key] = _stack(self, torch.device(device), dtype)
+            self._tensors[key] = _stack(self, torch.device(device), dtype, max_inner)
         return self._tensors[key]
 
     def sdf(self, points_grip: torch.Tensor, preshape: torch.Tensor) -> torch.Tensor:
@@ -156,8 +167,24 @@ def _free_width(p: Preshape, spec: GridSpec) -> float:
     return float(ys[hi] - ys[lo])
 
 
-def _stack(g: Gripper, device: torch.device, dtype: torch.dtype) -> GripperTensors:
+def farthest_point_indices(points: np.ndarray, k: int) -> np.ndarray:
+    """Indices of ``k`` farthest-point samples of ``points (N, 3)``, starting from the first point."""
+    n = len(points)
+    if k >= n:
+        return np.arange(n)
+    chosen = np.zeros(k, dtype=np.int64)
+    d = np.linalg.norm(points - points[0], axis=1)
+    for i in range(1, k):
+        chosen[i] = int(np.argmax(d))
+        d = np.minimum(d, np.linalg.norm(points - points[chosen[i]], axis=1))
+    return np.sort(chosen)
+
+
+def _stack(g: Gripper, device: torch.device, dtype: torch.dtype, max_inner: int | None = None) -> GripperTensors:
     P = len(g.preshapes)
+    keep = [
+        farthest_point_indices(p.points_S, max_inner) if max_inner else np.arange(len(p.points_S)) for p in g.preshapes
+    ]
 
     def pad(arrs: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
         n = max(len(a) for a in arrs)
@@ -169,11 +196,13 @@ def _stack(g: Gripper, device: torch.device, dtype: torch.dtype) -> GripperTenso
             w[i, : len(a)] = 1.0
         return torch.as_tensor(out, dtype=dtype, device=device), torch.as_tensor(w, dtype=dtype, device=device)
 
-    S, S_w = pad([p.points_S for p in g.preshapes])
+    S, S_w = pad([p.points_S[k] for p, k in zip(g.preshapes, keep)])
+    S_n, _ = pad([p.normals_S[k] for p, k in zip(g.preshapes, keep)])
     G, G_w = pad([p.points_G for p in g.preshapes])
     hull, _ = pad([p.hull_points for p in g.preshapes])
     return GripperTensors(
         S=S,
+        S_n=S_n,
         S_w=S_w,
         G=G,
         G_w=G_w,
@@ -181,9 +210,20 @@ def _stack(g: Gripper, device: torch.device, dtype: torch.dtype) -> GripperTenso
         tcp=torch.as_tensor(np.stack([p.tcp for p in g.preshapes]), dtype=dtype, device=device),
         sdf=torch.as_tensor(np.stack([p.sdf for p in g.preshapes]), dtype=dtype, device=device),
         sdf_grid=g.sdf_grid,
-        nn_index=torch.as_tensor(g.nn_index.astype(np.int64), device=device),
+        nn_index=torch.as_tensor(_remap_nn(g, keep), device=device),
         nn_grid=g.nn_grid,
     )
+
+
+def _remap_nn(g: Gripper, keep: list[np.ndarray]) -> np.ndarray:
+    """Nearest-S indices into the kept subset of each preshape's S."""
+    out = g.nn_index.astype(np.int64)
+    if all(len(k) == len(p.points_S) for k, p in zip(keep, g.preshapes)):
+        return out
+    centers = g.nn_grid.cell_centers().reshape(-1, 3).numpy()
+    return np.stack(
+        [cKDTree(p.points_S[k]).query(centers)[1].reshape(g.nn_grid.shape[::-1]) for p, k in zip(g.preshapes, keep)]
+    ).astype(np.int64)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -263,7 +303,7 @@ def _build(desc: GripperDescription) -> Gripper:
         posed.append((parts, qpos))
         for part in parts:
             if part.key not in part_grids:
-                part_grids[part.key] = part_sdf_grid(part.hull, desc.sdf_voxel, margin=2 * desc.sdf_voxel)
+                part_grids[part.key] = part_sdf_grid(part.hull, desc.sdf_voxel, margin=SDF_BAND)
 
     pres: list[Preshape] = []
     all_pts = []
@@ -278,7 +318,10 @@ def _build(desc: GripperDescription) -> Gripper:
                 "check grasp_center, inner_cos and inner_max_distance"
             )
         S, nS = Sd[mask], nSd[mask]
-        hull_pts = np.asarray(trimesh.convex.convex_hull(G).vertices)
+        # extreme points of the hand: the hull of the parts' own hull vertices (exact, and far
+        # fewer than the hull of the sampled cloud)
+        part_verts = np.concatenate([_transform_np(pt.pose, np.asarray(pt.hull.vertices)) for pt in parts])
+        hull_pts = np.asarray(trimesh.convex.convex_hull(part_verts).vertices)
         pres.append(
             Preshape(
                 name=spec_p.name,
