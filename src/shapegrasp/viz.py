@@ -13,7 +13,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["VIEWS", "draw_gripper", "draw_cloud", "scatter_views", "save"]
+__all__ = [
+    "VIEWS",
+    "draw_gripper",
+    "draw_cloud",
+    "draw_grasps",
+    "draw_frames",
+    "grasp_points",
+    "pose_points",
+    "scatter_views",
+    "save",
+]
 
 # (title, horizontal axis, vertical axis) for three orthographic views
 VIEWS = (("front (x-z)", 0, 2), ("side (y-z)", 1, 2), ("top (x-y)", 0, 1))
@@ -77,4 +87,370 @@ def draw_cloud(points: np.ndarray, path: str | Path, table: np.ndarray | None = 
     scatter_views(axes, points, s=2, c=z, cmap="viridis", label="object")
     _finish(axes)
     fig.suptitle(title or f"{len(points)} points", fontsize=11)
+    return save(fig, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# grasps in the cloud frame
+
+# best grasp first in a strong colour, the others in lighter hues that stay apart from viridis
+BEST_COLOR = "#d62728"
+OTHER_COLORS = ("#ff7f0e", "#9467bd", "#e377c2", "#8c564b", "#7f7f7f", "#bcbd22", "#17becf")
+AXIS_COLORS = ("#e41a1c", "#2ca02c", "#1f4fd6")  # x red, y green, z blue
+
+
+def _preshape_of(grasp, gripper):
+    """The gripper preshape a grasp was planned with (by index, checked against the name)."""
+    pres = gripper.preshapes
+    i = int(getattr(grasp, "preshape_index", -1))
+    if 0 <= i < len(pres) and pres[i].name == grasp.preshape:
+        return pres[i]
+    for p in pres:
+        if p.name == grasp.preshape:
+            return p
+    from shapegrasp.errors import GripperError
+
+    raise GripperError(
+        f"grasp preshape {grasp.preshape!r} is not a preshape of gripper {gripper.name!r} "
+        f"({', '.join(p.name for p in pres)}); draw it with the gripper it was planned for"
+    )
+
+
+def pose_points(pose: np.ndarray, points_grip: np.ndarray) -> np.ndarray:
+    """Map ``points_grip (N, 3)`` through the pose ``T_cloud_grip (7,)``: ``R(q) p + t``.
+
+    Uses :func:`shapegrasp.geometry.transforms.transform_points` in float64, the transform every
+    planner uses, so a drawn gripper is where the planner put it.
+    """
+    import torch
+
+    from shapegrasp.geometry.transforms import transform_points
+
+    T = torch.as_tensor(np.asarray(pose, dtype=np.float64)[:7]).clone()
+    T[3:] = T[3:] / T[3:].norm()  # a pose read back from rounded JSON is unit only to ~1e-6
+    P = torch.as_tensor(np.asarray(points_grip, dtype=np.float64).reshape(-1, 3))
+    return transform_points(T, P).numpy()
+
+
+def grasp_points(grasp, gripper, surface: str = "G", max_points: int | None = None) -> np.ndarray:
+    """The preshape's surface cloud posed by the grasp's flange pose, in the cloud frame.
+
+    Args:
+        grasp: a :class:`~shapegrasp.planners.result.Grasp`.
+        gripper: the :class:`~shapegrasp.grippers.Gripper` it was planned with.
+        surface: ``"G"`` (full surface) or ``"S"`` (inner surface).
+        max_points: keep at most this many points (an even stride through the cloud, deterministic).
+
+    Returns:
+        ``(N, 3)`` points in the frame of ``grasp.pose``.
+    """
+    p = _preshape_of(grasp, gripper)
+    pts = {"G": p.points_G, "S": p.points_S}[surface]
+    if max_points is not None and len(pts) > max_points:
+        pts = pts[np.linspace(0, len(pts) - 1, max_points).round().astype(np.int64)]
+    return pose_points(grasp.pose, pts)
+
+
+def _subsample(points: np.ndarray, k: int) -> np.ndarray:
+    if len(points) <= k:
+        return points
+    return points[np.linspace(0, len(points) - 1, k).round().astype(np.int64)]
+
+
+def _arrow(ax, start, vec, i: int, j: int, color, lw: float = 1.4, zorder: int = 7) -> None:
+    """A 2-D arrow for the view (i, j); skipped when the vector points into the page."""
+    d = np.array([vec[i], vec[j]])
+    if np.hypot(*d) < 1e-4:
+        return
+    ax.annotate(
+        "",
+        xy=(start[i] + d[0], start[j] + d[1]),
+        xytext=(start[i], start[j]),
+        arrowprops=dict(arrowstyle="-|>", color=color, lw=lw, shrinkA=0, shrinkB=0, mutation_scale=10),
+        zorder=zorder,
+    )
+
+
+def _fmt(v) -> str:
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return "n/a"
+    return "n/a" if not np.isfinite(v) else f"{v:.3g}"
+
+
+def draw_grasps(
+    points: np.ndarray,
+    grasps,
+    gripper,
+    path: str | Path,
+    table: np.ndarray | None = None,
+    top: int = 5,
+    title: str = "",
+    max_gripper_points: int = 500,
+    max_cloud_points: int = 8000,
+) -> Path:
+    """The cloud and its best grasps from three orthographic views.
+
+    Each grasp is drawn as the full surface cloud G of its preshape, posed by the grasp's flange
+    pose; the best grasp in red, the others lighter. Per grasp: the TCP (star), the pre-grasp
+    waypoint (circle) and the approach axis (+z, an arrow from the waypoint towards the flange,
+    dotted the rest of the way).
+
+    Args:
+        points: object cloud ``(N, 3)``, same frame as the grasp poses (coloured by height).
+        grasps: list of :class:`~shapegrasp.planners.result.Grasp`, best first, or a ``PlanResult``.
+        gripper: the :class:`~shapegrasp.grippers.Gripper` the grasps were planned with.
+        path: PNG file to write.
+        table: optional table points ``(M, 3)``, drawn light grey.
+        top: how many grasps to draw.
+        title: figure title (default: method, gripper and grasp count).
+        max_gripper_points: G is subsampled to this many points per grasp (speed).
+        max_cloud_points: the object and table clouds are subsampled to this many points each.
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+    """
+    if hasattr(grasps, "grasps"):  # a PlanResult
+        if not title:
+            n = len(grasps.grasps)
+            shown = f"top {min(top, n)} of {n} grasps" if n else "no collision-free grasp"
+            title = f"{grasps.method} · {grasps.gripper} · {shown}"
+        grasps = grasps.grasps
+    grasps = list(grasps)[: max(int(top), 0)]
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+    if table is not None and len(table):
+        scatter_views(axes, _subsample(np.asarray(table).reshape(-1, 3), max_cloud_points), s=1, c="0.82",
+                      label="table", zorder=1)  # fmt: skip
+    obj = _subsample(points, max_cloud_points)
+    if len(obj):
+        scatter_views(axes, obj, s=2, c=obj[:, 2], cmap="viridis", label="object (colour = z)", zorder=2)
+
+    from matplotlib.lines import Line2D
+
+    handles = []
+    colors = [BEST_COLOR if r == 0 else OTHER_COLORS[(r - 1) % len(OTHER_COLORS)] for r in range(len(grasps))]
+    # draw the others first so that the best grasp lies on top
+    for rank in reversed(range(len(grasps))):
+        g, color, best = grasps[rank], colors[rank], rank == 0
+        G = grasp_points(g, gripper, "G", max_gripper_points)
+        scatter_views(axes, G, s=3 if best else 2, c=color, alpha=0.8 if best else 0.3, zorder=4 if best else 3)
+        approach = _rotmat(g.pose)[:, 2]
+        pre = np.asarray(g.pregrasp[:3], dtype=np.float64)
+        flange = np.asarray(g.pose[:3], dtype=np.float64)
+        for ax, (_, i, j) in zip(axes, VIEWS):
+            ax.plot([pre[i], flange[i]], [pre[j], flange[j]], ls=":", lw=1.0, c=color, zorder=5)
+            _arrow(ax, pre, 0.05 * approach, i, j, color, lw=1.6 if best else 1.0)
+        handles.append(
+            Line2D([], [], marker="s", ls="", ms=7, color=color, alpha=1.0 if best else 0.6,
+                   label=f"#{rank + 1} {g.preshape}  score {_fmt(g.score)}")  # fmt: skip
+        )
+    if grasps:  # markers of all grasps in one call per view (best last, on top)
+        order = list(reversed(range(len(grasps))))
+        pres = np.array([np.asarray(grasps[r].pregrasp[:3], dtype=np.float64) for r in order])
+        tcps = np.array([np.asarray(grasps[r].tcp, dtype=np.float64) for r in order])
+        cols = [colors[r] for r in order]
+        big = np.array([r == 0 for r in order])
+        scatter_views(axes, pres, s=np.where(big, 45, 25), c="none", edgecolors=cols, zorder=6)
+        for ax in axes:  # scatter_views sets linewidths=0 for clouds; markers need an edge
+            ax.collections[-1].set_linewidths(1.2)
+        scatter_views(axes, tcps, s=np.where(big, 150, 70), c=cols, marker="*", zorder=8)
+        for ax in axes:
+            ax.collections[-1].set_edgecolors("k")
+            ax.collections[-1].set_linewidths(0.5)
+    handles.reverse()
+
+    _finish(axes)
+    if not grasps:
+        for ax in axes:
+            ax.text(0.5, 0.94, "no collision-free grasp", transform=ax.transAxes, ha="center", va="top",
+                    fontsize=11, color="0.25", bbox=dict(fc="white", ec="0.6", alpha=0.85))  # fmt: skip
+    else:
+        handles += [
+            Line2D([], [], marker="*", ls="", ms=10, color="0.3", markeredgecolor="k", label="TCP"),
+            Line2D([], [], marker="o", ls="", ms=6, markerfacecolor="none", color="0.3",
+                   label=f"pre-grasp ({_pregrasp_distance() * 100:.0f} cm back)"),  # fmt: skip
+            Line2D([], [], ls=":", marker=">", ms=5, color="0.3", label="approach (+z)"),
+        ]
+    if len(obj):
+        handles.append(Line2D([], [], marker="o", ls="", ms=4, color=plt.get_cmap("viridis")(0.6),
+                              label="object (colour = z)"))  # fmt: skip
+    if table is not None and len(table):
+        handles.append(Line2D([], [], marker="o", ls="", ms=4, color="0.82", label="table"))
+    axes[2].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=True,
+                   title=f"top {len(grasps)} of gripper {gripper.name!r}" if grasps else None,
+                   title_fontsize=8)  # fmt: skip
+    if not title:
+        title = f"{len(grasps)} grasps" if grasps else "no collision-free grasp"
+    fig.suptitle(title, fontsize=11)
+    return save(fig, path)
+
+
+def _rotmat(pose) -> np.ndarray:
+    """Rotation matrix ``(3, 3)`` of a pose's wxyz quaternion (the library's own conversion)."""
+    import torch
+
+    from shapegrasp.geometry.quaternion import normalize, to_rotmat
+
+    q = torch.as_tensor(np.asarray(pose, dtype=np.float64)[3:7])
+    return to_rotmat(normalize(q)).numpy()
+
+
+def _pregrasp_distance() -> float:
+    from shapegrasp.planners.result import PREGRASP_DISTANCE
+
+    return float(PREGRASP_DISTANCE)
+
+
+# ---------------------------------------------------------------------------------------------
+# the grasp frame of a gripper
+
+
+def _out_of_page(i: int, j: int) -> np.ndarray:
+    """Unit vector pointing out of the page in the view with horizontal axis i and vertical j."""
+    return np.cross(np.eye(3)[i], np.eye(3)[j])
+
+
+def _triad_2d(ax, origin, R, length: float, i: int, j: int, lw: float = 2.0, normal_marker: bool = True) -> None:
+    """Axes x, y, z (columns of R) at ``origin``: arrows in the page; ⊙ (out of) / ⊗ (into the page)
+    for an axis along the line of sight."""
+    n = _out_of_page(i, j)
+    for k, (name, color) in enumerate(zip(AXIS, AXIS_COLORS)):
+        a = R[:, k] * length
+        d = np.array([a[i], a[j]])
+        if np.hypot(*d) > 0.2 * length:
+            _arrow(ax, origin, a, i, j, color, lw=lw, zorder=9)
+            ax.text(origin[i] + 1.18 * d[0], origin[j] + 1.18 * d[1], name, color=color, fontsize=8,
+                    fontweight="bold", ha="center", va="center", zorder=10)  # fmt: skip
+        elif normal_marker:  # the axis points along the line of sight
+            out = float(a @ n) > 0
+            ax.scatter([origin[i]], [origin[j]], s=150, facecolors="white", edgecolors=color, linewidths=1.6,
+                       zorder=9)  # fmt: skip
+            ax.scatter([origin[i]], [origin[j]], s=25 if out else 50, marker="o" if out else "x", c=color,
+                       linewidths=1.6, zorder=10)  # fmt: skip
+
+
+def _label_groups(ax, named: list[tuple[str, np.ndarray]], i: int, j: int, tol: float = 0.006) -> None:
+    """One label per group of points that coincide in the view (e.g. flange, TCP and pre-grasp seen
+    from above), placed to the left of the group."""
+    done = [False] * len(named)
+    for a, (name, p) in enumerate(named):
+        if done[a]:
+            continue
+        group = [name]
+        for b in range(a + 1, len(named)):
+            if not done[b] and np.hypot(named[b][1][i] - p[i], named[b][1][j] - p[j]) < tol:
+                group.append(named[b][0])
+                done[b] = True
+        ax.text(p[i] - 0.012, p[j] - 0.004, "\n= ".join(group), fontsize=7.5, ha="right", va="top", zorder=10,
+                bbox=dict(fc="white", ec="none", alpha=0.7, pad=0.5))  # fmt: skip
+
+
+def draw_frames(gripper, path: str | Path, preshape: int | str = 0, axis_length: float = 0.05) -> Path:
+    """The grasp frame of a gripper: flange frame, TCP frame and pre-grasp waypoint.
+
+    Three orthographic views and a perspective view of one preshape: the full surface G (grey),
+    the inner surface S (salmon), the axes at the flange (origin) and at the TCP (x red, y green,
+    z blue; the TCP frame has the flange's orientation), and the pre-grasp waypoint
+    ``PREGRASP_DISTANCE`` back along -z with the approach path. Everything in the gripper frame.
+
+    Args:
+        gripper: a :class:`~shapegrasp.grippers.Gripper`.
+        path: PNG file to write.
+        preshape: preshape index or name (default: the first).
+        axis_length: length of the flange axes in metres (the TCP's are 0.6 of it).
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+    """
+    if isinstance(preshape, str):
+        matches = [p for p in gripper.preshapes if p.name == preshape]
+        if not matches:
+            raise KeyError(f"gripper {gripper.name!r} has no preshape {preshape!r}")
+        p = matches[0]
+    else:
+        p = gripper.preshapes[int(preshape)]
+    d = _pregrasp_distance()
+    origin = np.zeros(3)
+    tcp = np.asarray(p.tcp, dtype=np.float64)
+    pre = np.array([0.0, 0.0, -d])
+    R = np.eye(3)
+    G = _subsample(p.points_G, 2500)
+    S = p.points_S
+
+    fig = plt.figure(figsize=(12.5, 10.5))
+    axes = [fig.add_subplot(2, 2, k + 1) for k in range(3)]
+    scatter_views(axes, G, s=1.5, c="0.65", alpha=0.6, zorder=1)
+    scatter_views(axes, S, s=3, c="#f4a582", zorder=2)
+    for ax, (_, i, j) in zip(axes, VIEWS):
+        # approach path: pre-grasp -> flange -> TCP along +z
+        ax.plot([pre[i], tcp[i]], [pre[j], tcp[j]], ls="--", lw=0.8, c="0.35", zorder=3)
+        _arrow(ax, pre, 0.4 * (origin - pre), i, j, "0.35", lw=1.0, zorder=3)
+        ax.scatter([pre[i]], [pre[j]], s=70, facecolors="none", edgecolors="k", linewidths=1.3, zorder=8)
+        _triad_2d(ax, origin, R, axis_length, i, j)
+        _triad_2d(ax, tcp, R, 0.5 * axis_length, i, j, lw=1.2, normal_marker=False)
+        ax.scatter([tcp[i]], [tcp[j]], marker="*", s=110, c="k", zorder=11)
+        _label_groups(ax, [("flange (origin)", origin), ("TCP", tcp), (f"pre-grasp (0, 0, {-d:.2f})", pre)], i, j)
+    # include the arrow tips in the limits
+    for ax, (_, i, j) in zip(axes, VIEWS):
+        ax.scatter([axis_length * 1.3, -axis_length * 0.6], [axis_length * 1.3, -axis_length * 0.6], s=0)
+    _finish(axes)
+    for ax, (name, i, j) in zip(axes, VIEWS):
+        n = _out_of_page(i, j)
+        k = int(np.argmax(np.abs(n)))
+        into = f"{AXIS[k]} {'out of' if n[k] > 0 else 'into'} the page ({'⊙' if n[k] > 0 else '⊗'})"
+        ax.set_title(f"{name}: looking along {'-' if n[k] > 0 else '+'}{AXIS[k]}, {into}", fontsize=9)
+
+    # perspective view
+    ax3 = fig.add_subplot(2, 2, 4, projection="3d")
+    Gs = _subsample(G, 1200)
+    ax3.scatter(Gs[:, 0], Gs[:, 1], Gs[:, 2], s=1, c="0.6", alpha=0.25, depthshade=False)
+    ax3.scatter(S[:, 0], S[:, 1], S[:, 2], s=2, c="#f4a582", depthshade=False)
+    for o, L in ((origin, axis_length), (tcp, 0.6 * axis_length)):
+        for k, color in enumerate(AXIS_COLORS):
+            v = R[:, k] * L
+            ax3.quiver(*o, *v, color=color, lw=2, arrow_length_ratio=0.25)
+            ax3.text(*(o + 1.2 * v), AXIS[k], color=color, fontsize=8, fontweight="bold")
+    ax3.plot([pre[0], tcp[0]], [pre[1], tcp[1]], [pre[2], tcp[2]], ls="--", lw=0.8, c="0.35")
+    ax3.scatter(*pre, s=40, facecolors="none", edgecolors="k")
+    ax3.scatter(*tcp, marker="*", s=90, c="k")
+    ax3.text(*pre, "  pre-grasp", fontsize=7)
+    ax3.text(*tcp, "  TCP", fontsize=7)
+    lo = np.minimum(np.minimum(G.min(0), pre), -0.6 * axis_length)
+    hi = np.maximum(G.max(0), 1.3 * axis_length)
+    c, r = (lo + hi) / 2, (hi - lo).max() / 2
+    ax3.set_xlim(c[0] - r, c[0] + r)
+    ax3.set_ylim(c[1] - r, c[1] + r)
+    ax3.set_zlim(c[2] - r, c[2] + r)
+    ax3.set_box_aspect((1, 1, 1))
+    ax3.view_init(elev=22, azim=-55)
+    ax3.set_xlabel("x [m]", fontsize=8)
+    ax3.set_ylabel("y [m]", fontsize=8)
+    ax3.set_zlabel("z [m]", fontsize=8)
+    ax3.tick_params(labelsize=6)
+    ax3.set_title("perspective", fontsize=9)
+
+    from matplotlib.lines import Line2D
+
+    handles = [
+        Line2D([], [], color=AXIS_COLORS[0], lw=2, label="x = y × z"),
+        Line2D([], [], color=AXIS_COLORS[1], lw=2, label="y: closing direction"),
+        Line2D([], [], color=AXIS_COLORS[2], lw=2, label="z: approach direction"),
+        Line2D([], [], marker="*", ls="", ms=10, color="k",
+               label=f"TCP = centroid of S: ({tcp[0] * 1e3:.1f}, {tcp[1] * 1e3:.1f}, {tcp[2] * 1e3:.1f}) mm"),
+        Line2D([], [], marker="o", ls="", ms=7, markerfacecolor="none", color="k",
+               label=f"pre-grasp: (0, 0, {-d * 1e3:.0f}) mm"),
+        Line2D([], [], marker="o", ls="", ms=4, color="0.65", label="G (full surface)"),
+        Line2D([], [], marker="o", ls="", ms=4, color="#f4a582", label="S (inner surface)"),
+    ]  # fmt: skip
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, bbox_to_anchor=(0.5, -0.01))
+    joints = ", ".join(f"{k}={v:.3g}" for k, v in p.joints.items())
+    fig.suptitle(
+        f"gripper {gripper.name!r}, preshape {p.name!r} — grasp frame: origin at the flange, +z approach, "
+        f"+y closing\n{joints}",
+        fontsize=10,
+    )
+    fig.subplots_adjust(bottom=0.09, hspace=0.28)
     return save(fig, path)

@@ -19,6 +19,7 @@ from shapegrasp.errors import ShapegraspError
 COMMAND_MODULES = (
     "shapegrasp.cli.gripper_cmd",
     "shapegrasp.cli.cloud_cmd",
+    "shapegrasp.cli.plan_cmd",
 )
 
 

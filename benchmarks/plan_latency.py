@@ -1,0 +1,111 @@
+"""Planning latency, per-iteration cost, peak memory and particle scaling (issue targets).
+
+    python benchmarks/plan_latency.py [--runs 5] [--threads 2] [--device cpu] [--scaling]
+
+Configurations follow the thesis: Franka AS-ICP with 10 preshapes x 30 particles and 40
+iterations (Table 4.1), KG3 SGD-ICP with 3 x 16 particles and 50 iterations (§3.4.1), Barrett
+AS-ICP with 2 preshapes x 30. The cloud is a single partial view (object plus table) of a
+train-split object, random_urdfs/012 at 0.01 scale, with about 1500 points in C. Each figure is
+the median of ``--runs`` runs after one warm-up run. Peak RSS is the process's maximum resident
+set size at the end (it includes the Python interpreter, torch and MuJoCo's libraries).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+
+
+def partial_view(index: int = 12, scale: float = 0.01, seed: int = 0):
+    """A partial view of a random_urdfs object on a table seen from (-0.5, 0, 0.4)."""
+    import pybullet_data
+    import trimesh
+
+    path = os.path.join(pybullet_data.getDataPath(), "random_urdfs", f"{index:03d}", f"{index:03d}.obj")
+    mesh = trimesh.load(path, force="mesh")
+    mesh.apply_scale(scale)
+    mesh.apply_translation(-np.r_[mesh.centroid[:2], mesh.bounds[0, 2]])
+    pts, fi = trimesh.sample.sample_surface(mesh, 8000, seed=seed)
+    cam = np.array([-0.5, 0.0, 0.4])
+    # keep faces that face the camera and are not hidden behind the object (ray test)
+    facing = ((cam - pts) * mesh.face_normals[fi]).sum(1) > 0
+    pts, fi = pts[facing], fi[facing]
+    dirs = pts - cam
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    first = mesh.ray.intersects_first(np.repeat(cam[None], len(pts), 0), dirs)
+    pts = pts[first == fi]  # the sampled triangle is the first one the camera ray meets
+    g = np.mgrid[-0.2:0.2:0.006, -0.2:0.2:0.006].reshape(2, -1).T
+    table = np.c_[g, np.zeros(len(g))]
+    return np.r_[pts, table], cam
+
+
+def timed_plans(inp, gripper, method, config, runs, device):
+    from shapegrasp.planners import plan
+
+    plan(inp, gripper, method=method, config=config, device=device, seed=0, check_fit=False)  # warm-up
+    totals, opt = [], []
+    res = None
+    for r in range(runs):
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        t = time.perf_counter()
+        res = plan(inp, gripper, method=method, config=config, device=device, seed=r, check_fit=False)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        totals.append(time.perf_counter() - t)
+        opt.append(res.timing["optimise"])
+    return statistics.median(totals), statistics.median(opt), res
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--scaling", action="store_true", help="also time 100/300/1000/3000 particles")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    from shapegrasp.io.prepare import prepare
+
+    pts, cam = partial_view()
+    inp = prepare(pts, table="z0", viewpoint=cam)
+    print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+          f"{args.threads} threads, device {args.device}")
+    print(f"# command: python {' '.join(sys.argv)}")
+    print(f"# cloud: {len(pts)} input points -> R {len(inp.object_points)} points, C {len(inp.scene_points)} points")
+    cases = [
+        ("franka", "as-icp", {"init": {"per_preshape": 30, "top_down": 6}}, "10 x 30, 15 SVGD + 25 SGD"),
+        ("kg3", "sgd-icp", {"init": {"per_preshape": 16, "top_down": 4}}, "3 x 16, 50 SGD"),
+        ("barrett", "as-icp", {"init": {"per_preshape": 30, "top_down": 6}}, "2 x 30, 15 SVGD + 25 SGD"),
+        ("franka", "sgd-icp", {"init": {"per_preshape": 16, "top_down": 4}}, "10 x 16, 50 SGD"),
+    ]
+    print("| gripper | method | particles | median total (s) | median optimise (s) | per iteration (ms) | grasps |")
+    print("|---|---|---|---|---|---|---|")
+    for gripper, method, cfg, label in cases:
+        total, opt, res = timed_plans(inp, gripper, method, cfg, args.runs, args.device)
+        iters = res.config.get("iterations") or (res.config["svgd_iterations"] + res.config["sgd_iterations"])
+        print(f"| {gripper} | {method} | {label} | {total:.3f} | {opt:.3f} | {1000 * opt / iters:.2f} | {len(res.grasps)} |")
+    if args.scaling:
+        print()
+        print("| particles (franka as-icp) | median total (s) | per iteration (ms) | per particle-iteration (us) |")
+        print("|---|---|---|---|")
+        for n in (100, 300, 1000, 3000):
+            per = max(n // 10, 1)
+            cfg = {"init": {"per_preshape": per, "top_down": min(6, per)}}
+            total, opt, res = timed_plans(inp, "franka", "as-icp", cfg, max(3, args.runs // 2), args.device)
+            print(f"| {res.stats['particles']} | {total:.3f} | {1000 * opt / 40:.2f} | {1e6 * opt / 40 / res.stats['particles']:.1f} |")
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"\npeak RSS of this process: {rss:.0f} MB")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

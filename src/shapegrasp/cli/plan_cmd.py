@@ -1,0 +1,120 @@
+"""``shapegrasp plan``: ranked grasps for a point cloud, as JSON (and a picture)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from shapegrasp.cli.common import add_device, resolve_device
+from shapegrasp.errors import ConfigError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "plan",
+        help="plan ranked, collision-free grasps for a point cloud",
+        description="Plan grasps for a cloud (PLY, PCD, XYZ, NPY/NPZ, or a depth image with --intrinsics).",
+    )
+    p.add_argument("--gripper", default="franka", help="built-in gripper name or a .yaml/.toml description (default franka)")
+    p.add_argument("--cloud", required=True, help="point cloud file, or a depth image (16-bit PNG/NPY) with --intrinsics")
+    p.add_argument("--intrinsics", help="pinhole intrinsics JSON for a depth image")
+    p.add_argument("--units", default="m", choices=["m", "cm", "mm"], help="units of the cloud file (default m)")
+    p.add_argument(
+        "--table",
+        default="auto",
+        help="auto (find the table plane), none (no table), z0 (the cloud is z-up with the table at z=0), "
+        "or a file with the plane 'nx ny nz d' (n·p = d)",
+    )
+    p.add_argument("--crop", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"), help="keep points in this box (m)")
+    p.add_argument("--voxel", type=float, default=0.005, help="voxel size for the object cloud, m (default 0.005, Table 4.1)")
+    p.add_argument("--viewpoint", nargs=3, type=float, metavar=("X", "Y", "Z"), help="sensor position in the cloud frame")
+    p.add_argument("--method", default="as-icp", help="sgd-icp, as-icp, hybrid, energy, antipodal or random (default as-icp)")
+    p.add_argument("--config", help="YAML file overriding planner options")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-fit-check", action="store_true", help="plan even if the object looks wider than the gripper opening")
+    add_device(p)
+    p.add_argument("--out", required=True, help="output grasps JSON")
+    p.add_argument("--png", help="also draw the cloud and the top grasps from three views")
+    p.add_argument("--top", type=int, default=5, help="grasps drawn in the picture (default 5)")
+    p.set_defaults(func=cmd_plan)
+
+
+def _table_arg(value: str):
+    if value in ("auto", "none", "z0"):
+        return value
+    path = Path(value)
+    if not path.is_file():
+        raise ConfigError(f"--table must be auto, none, z0 or a plane file; {value!r} is none of these")
+    try:
+        nums = [float(x) for x in path.read_text().split()]
+    except ValueError:
+        raise ConfigError(f"plane file {path} must hold four numbers: nx ny nz d") from None
+    if len(nums) != 4:
+        raise ConfigError(f"plane file {path} must hold four numbers: nx ny nz d")
+    return (np.asarray(nums[:3]), nums[3])
+
+
+def load_input_cloud(args) -> tuple[np.ndarray, np.ndarray | None]:
+    """Points in metres and, for depth images, the camera position."""
+    from shapegrasp.io.clouds import read_cloud
+
+    if args.intrinsics:
+        from shapegrasp.io.depth import PinholeIntrinsics, read_depth
+
+        if args.units != "m":
+            raise ConfigError("--units does not apply to depth images; their scale is depth_scale in the intrinsics JSON")
+        intr = PinholeIntrinsics.from_json(args.intrinsics)
+        return read_depth(args.cloud, intr), np.asarray(intr.viewpoint, dtype=np.float64)
+    return read_cloud(args.cloud, units=args.units), None
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from shapegrasp.grippers import load_gripper
+    from shapegrasp.io.prepare import prepare
+    from shapegrasp.planners import plan
+    from shapegrasp.planners.config import load_config
+
+    device = resolve_device(args.device)
+    gripper = load_gripper(args.gripper)
+    t0 = time.perf_counter()
+    points, camera = load_input_cloud(args)
+    viewpoint = np.asarray(args.viewpoint) if args.viewpoint else camera
+    crop = (np.asarray(args.crop[:3]), np.asarray(args.crop[3:])) if args.crop else None
+    inp = prepare(points, table=_table_arg(args.table), voxel=args.voxel, crop=crop, viewpoint=viewpoint, seed=args.seed)
+    t_prep = time.perf_counter() - t0
+    config = load_config(args.method, args.config) if args.config else None
+    result = plan(inp, gripper, method=args.method, config=config, device=device, seed=args.seed, check_fit=not args.no_fit_check)
+    result.timing = {"prepare": t_prep, **result.timing}
+    result.stats["input_file"] = str(args.cloud)
+    result.save(args.out)
+    n = len(result.grasps)
+    print(
+        f"{n} collision-free grasp{'s' if n != 1 else ''} from {result.stats.get('particles', '?')} particles "
+        f"({inp.n_input} input points, object {len(inp.object_points)} at {inp.voxel * 1000:.1f} mm voxels, "
+        f"scene {len(inp.scene_points)}) in {result.timing.get('total', 0.0):.3f} s"
+    )
+    if result.best is not None:
+        b = result.best
+        print(
+            f"best: preshape {b.preshape}, pose {np.array2string(b.pose, precision=4, separator=', ')}, "
+            f"matching error {np.sqrt(max(b.matching_error, 0.0)) * 1000:.1f} mm rms, clearance {b.clearance * 1000:.1f} mm"
+        )
+    print(f"wrote {args.out}")
+    if args.png:
+        import torch
+
+        from shapegrasp import viz
+        from shapegrasp.geometry import transforms as tf
+
+        T = torch.as_tensor(inp.T_cloud_plan, dtype=torch.float64)
+        obj = tf.transform_points(T, torch.as_tensor(inp.object_points)).numpy()
+        table = None
+        if inp.has_table:
+            table = tf.transform_points(T, torch.as_tensor(inp.scene_points[inp.scene_points[:, 2] <= 0.002])).numpy()
+        viz.draw_grasps(obj, result.grasps, gripper, args.png, table=table, top=args.top,
+                        title=f"{result.method} on {Path(args.cloud).name} ({gripper.name})")
+        print(f"wrote {args.png}")
+    return 0

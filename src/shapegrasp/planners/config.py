@@ -1,0 +1,182 @@
+"""Planner configurations: frozen dataclasses with the thesis's defaults (Table 4.1, §3.4.1).
+
+Each field says its meaning and unit. Configurations load from and save to plain dicts/YAML, and
+every result file records the exact configuration that produced it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import yaml
+
+from shapegrasp.errors import ConfigError
+
+__all__ = [
+    "InitConfig",
+    "SGDICPConfig",
+    "ASICPConfig",
+    "config_from_dict",
+    "config_to_dict",
+    "load_config",
+    "DEFAULTS",
+]
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    """Initial particles (thesis §4.4.1, Figure 4.3)."""
+
+    method: str = "fibonacci"  # "fibonacci" (quarter sphere + top-down) or "gmm" (Gaussian mixture)
+    per_preshape: int = 30  # initial poses per preshape; Table 4.1: (100 - 6) / 4 + 6 ≈ 30
+    top_down: int = 6  # of which straight top-down poses (Table 4.1)
+    clearance: float = 0.04  # TCP starts this far outside the object's bounding sphere, m
+    min_elevation_deg: float = 10.0  # lowest approach elevation above the table, degrees
+    facing: tuple[float, float, float] | None = None  # robot direction in the planning frame; None: towards the viewpoint, else -x
+    gmm_means: tuple[tuple[float, ...], ...] = ()  # mixture means, flange poses (x y z qw qx qy qz) in the planning frame
+    gmm_std_translation: float = 0.02  # m
+    gmm_std_rotation_deg: float = 15.0  # degrees
+
+
+@dataclass(frozen=True)
+class SGDICPConfig:
+    """Batched SGD-ICP shape matching (Algorithm 3.1, §3.4.1)."""
+
+    iterations: int = 50  # k_max
+    lr_translation: float = 1.0  # step size η on translation (§3.4.1: 1)
+    lr_rotation: float = 1.0  # step size on rotation, times the preconditioner A (eq. 2.26)
+    w_com: float = 0.03  # weight of L_com (eq. 3.2)
+    w_ct: float = 0.97  # weight of L_ct (eq. 3.2)
+    batch_ramp: int = 20  # mini-batch m = min(k, ramp) / ramp · N (§3.4.1)
+    convergence: float = 0.01  # ρ threshold on the relative loss change
+    table_clearance: float = 0.005  # hand lower than this above the table is lifted, m (Alg. 3.1 l.19)
+    table_step: float = 0.001  # lift per iteration, m (Alg. 3.1 l.20)
+    collision_points: int = 256  # points of C drawn afresh each iteration for the in-loop collision test (all are used at the end)
+    collision_margin: float = 0.0  # SDF below this counts as collision, m
+    standoff: float = 0.003  # the matched inner surface sits this far in front of the real one, m
+    max_inner_points: int = 128  # inner-surface points per preshape (farthest-point subsample of S)
+    max_grasps: int = 50  # ranked grasps returned (0: every collision-free particle)
+    init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=16, top_down=4))
+
+
+@dataclass(frozen=True)
+class ASICPConfig:
+    """Annealed Stein ICP (Algorithm 4.1, Table 4.1)."""
+
+    svgd_iterations: int = 15  # k_stein (Table 4.1)
+    sgd_iterations: int = 25  # SGD-ICP refinement iterations after SVGD (Table 4.1)
+    lr_translation: float = 1.0  # SGD step size (Table 4.1: 1)
+    lr_rotation: float = 1.0  # SGD rotation step, times the preconditioner A
+    w_com: float = 1.0  # L = L_com + L_ct (eq. 4.2)
+    w_ct: float = 1.0
+    batch_fraction: float = 2.0 / 3.0  # mini-batch N · min(k, f·k_max) / (f·k_max) (Table 4.1)
+    convergence: float = 0.0002  # 0.02 % (Table 4.1)
+    anneal_cycles: int = 5  # C in eq. 4.6; Table 4.1: period k_max / 5
+    anneal_power: float = 2.0  # p in eq. 4.6
+    temperature: float = 0.02  # τ: likelihood exp(-N L / τ), m²; sets attraction against repulsion
+    temperature_rotation: float = 0.1  # τ for the rotation block (quaternion units)
+    svgd_step: float = 0.5  # η: θ += η τ φ
+    prior_sigma: float = 0.15  # Gaussian prior on the TCP position around the CoM, m
+    prior_kappa: float = 1.0  # von Mises concentration around each particle's initial rotation
+    bandwidth_translation: float | None = None  # RBF h, m²; None: median heuristic
+    bandwidth_rotation: float | None = None  # rotation kernel h on 1 - |q·q'|; None: median heuristic
+    table_clearance: float = 0.005
+    table_step: float = 0.001
+    collision_points: int = 256  # points of C drawn afresh each iteration for the in-loop collision test
+    collision_margin: float = 0.0
+    standoff: float = 0.003  # the matched inner surface sits this far in front of the real one, m
+    max_inner_points: int = 128  # inner-surface points per preshape (farthest-point subsample of S)
+    max_grasps: int = 50  # ranked grasps returned (0: every collision-free particle)
+    init: InitConfig = field(default_factory=InitConfig)
+
+    @property
+    def iterations(self) -> int:
+        return self.svgd_iterations + self.sgd_iterations
+
+
+DEFAULTS = {"sgd-icp": SGDICPConfig, "as-icp": ASICPConfig}
+
+
+def config_to_dict(cfg: Any) -> dict[str, Any]:
+    """Plain-data form of a config (nested dataclasses become dicts, tuples lists)."""
+
+    def plain(x):
+        if dataclasses.is_dataclass(x):
+            return {f.name: plain(getattr(x, f.name)) for f in fields(x)}
+        if isinstance(x, (tuple, list)):
+            return [plain(v) for v in x]
+        return x
+
+    return plain(cfg)
+
+
+def _build(cls, data: dict[str, Any], where: str):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping")
+    names = {f.name: f for f in fields(cls)}
+    unknown = set(data) - set(names)
+    if unknown:
+        raise ConfigError(f"{where}: unknown option(s) {sorted(unknown)}; known: {sorted(names)}")
+    kwargs = {}
+    for k, v in data.items():
+        f = names[k]
+        default = getattr(cls(), k)
+        if dataclasses.is_dataclass(default):
+            kwargs[k] = _build(type(default), v, f"{where}.{k}")
+        elif isinstance(default, tuple) or k in ("facing", "gmm_means"):
+            kwargs[k] = None if v is None else tuple(tuple(x) if isinstance(x, (list, tuple)) else x for x in v)
+        elif isinstance(default, bool):
+            kwargs[k] = bool(v)
+        elif isinstance(default, int) and not isinstance(default, bool):
+            if isinstance(v, bool) or not float(v).is_integer():
+                raise ConfigError(f"{where}.{k}: expected an integer, got {v!r}")
+            kwargs[k] = int(v)
+        elif isinstance(default, float) or default is None:
+            try:
+                kwargs[k] = None if v is None else float(v)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{where}.{k}: expected a number, got {v!r}") from None
+            if kwargs[k] is not None and not math.isfinite(kwargs[k]):
+                raise ConfigError(f"{where}.{k}: must be finite")
+        else:
+            kwargs[k] = v
+    return cls(**kwargs)
+
+
+def config_from_dict(method: str, data: dict[str, Any] | None) -> Any:
+    """Config of ``method`` from a (partial) mapping; missing fields keep their defaults."""
+    if method not in DEFAULTS:
+        raise ConfigError(f"no configuration for method {method!r}")
+    cfg = _build(DEFAULTS[method], data or {}, method)
+    _validate(cfg)
+    return cfg
+
+
+def load_config(method: str, path: str) -> Any:
+    try:
+        with open(path) as f:
+            data = yaml.safe_load(f) or {}
+    except OSError as e:
+        raise ConfigError(f"cannot read config {path}: {e.strerror}") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"cannot parse config {path}: {str(e).splitlines()[0]}") from None
+    return config_from_dict(method, data.get(method, data))
+
+
+def _validate(cfg: Any) -> None:
+    init = cfg.init
+    if init.method not in ("fibonacci", "gmm"):
+        raise ConfigError(f"init.method must be 'fibonacci' or 'gmm', got {init.method!r}")
+    if init.per_preshape < 1 or init.top_down < 0 or init.top_down > init.per_preshape:
+        raise ConfigError("init.per_preshape must be >= 1 and init.top_down between 0 and per_preshape")
+    if init.method == "gmm" and not init.gmm_means:
+        raise ConfigError("init.method 'gmm' needs init.gmm_means (flange poses x y z qw qx qy qz)")
+    for m in init.gmm_means:
+        if len(m) != 7:
+            raise ConfigError("each init.gmm_means entry needs 7 numbers (x y z qw qx qy qz)")
+    iters = getattr(cfg, "iterations", 0)
+    if iters < 1:
+        raise ConfigError("the number of iterations must be at least 1")

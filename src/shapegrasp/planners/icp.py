@@ -1,0 +1,154 @@
+"""One batched SGD-ICP iteration over all particles (Algorithm 3.1, lines 4-28).
+
+Every step is a tensor operation over all particles of all preshapes at once; the only Python
+loop is over iterations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from shapegrasp.geometry import quaternion as Q
+from shapegrasp.planners.matching import collide, matching_loss_and_grad
+from shapegrasp.planners.problem import Problem
+
+__all__ = ["Step", "evaluate", "sgd_update", "lift_off_table", "hand_min_z", "run_sgd", "History"]
+
+
+@dataclass
+class Step:
+    """Loss, gradient and collision state of every particle at one iteration."""
+
+    loss: Tensor  # (J,) matching loss L
+    loss_ct: Tensor  # (J,) contact term L_ct
+    grad: Tensor  # (J, 7) ICP gradient, replaced by the collision gradient where colliding
+    colliding: Tensor  # (J,) bool: object points inside the hand, or hand below the table
+    min_z: Tensor  # (J,) lowest point of the hand above the table (inf without a table), m
+
+
+@dataclass
+class History:
+    """Per-iteration diagnostics (means over particles)."""
+
+    loss: list[float] = field(default_factory=list)
+    colliding: list[int] = field(default_factory=list)
+    converged: list[int] = field(default_factory=list)
+
+
+def hand_min_z(pb: Problem, theta: Tensor, preshape: Tensor | None = None) -> Tensor:
+    """Lowest z of each particle's hand (its convex-hull vertices), m."""
+    pre = pb.preshape if preshape is None else preshape
+    # only the z row of R matters: z = r₃ · v + t_z
+    r3 = Q.to_rotmat(theta[:, 3:])[:, 2, :]  # (J, 3)
+    z = torch.baddbmm(theta[:, 2:3, None], pb.hull_tcp[pre], r3[:, :, None]).squeeze(-1)  # (J, Nh)
+    return z.min(dim=1).values
+
+
+def evaluate(
+    pb: Problem, theta: Tensor, batch_fraction: float, w_com: float, w_ct: float, margin: float = 0.0
+) -> Step:
+    """Loss and gradient with the collision branch (Algorithm 3.1 lines 5-17).
+
+    The mini-batch is a random subset of the correspondence pairs of size ``batch_fraction``
+    of each particle's inner-surface points (drawn from the problem's generator).
+    """
+    J = theta.shape[0]
+    S = pb.S_tcp[pb.preshape]  # (J, Ns, 3)
+    w = pb.S_w[pb.preshape]
+    if batch_fraction < 1.0:
+        keep = torch.rand(w.shape, generator=pb.generator).to(pb.device) < batch_fraction
+        mb = w * keep
+        w = torch.where(mb.sum(1, keepdim=True) > 0, mb, w)  # never an empty batch
+    loss, loss_ct, grad = matching_loss_and_grad(theta, S, w, pb.field, pb.com, w_com, w_ct)
+    near = (theta[:, :3] - pb.com).norm(dim=-1) < pb.obj_radius + pb.hand_radius[pb.preshape] + 0.01
+    col = collide(theta, pb.preshape, pb.tcp, pb.collision_batch(), pb.sdf, pb.nn, pb.S_grip, active=near, margin=margin)
+    colliding = col.colliding
+    grad = torch.where(colliding[:, None], col.grad, grad)
+    if pb.has_table:
+        min_z = hand_min_z(pb, theta)
+        below = min_z < 0
+        # The table is a known plane: a hand below it collides, and its gradient points straight
+        # down by the depth, so the update lifts it out (the thesis finds the same from the
+        # table points of C).
+        table_grad = torch.zeros_like(grad)
+        table_grad[:, 2] = min_z
+        grad = torch.where((below & ~colliding)[:, None], table_grad, grad)
+        grad[:, 2] = torch.where(below & colliding, torch.minimum(grad[:, 2], min_z), grad[:, 2])
+        colliding = colliding | below
+    else:
+        min_z = torch.full((J,), float("inf"), dtype=theta.dtype, device=theta.device)
+    return Step(loss, loss_ct, grad, colliding, min_z)
+
+
+def sgd_update(pb: Problem, theta: Tensor, grad: Tensor, frozen: Tensor, lr_t: float, lr_r: float) -> Tensor:
+    """``θ ← θ − η A ḡ`` (eq. 2.26) for the particles that are not frozen; q renormalised."""
+    step_t = lr_t * grad[:, :3]
+    step_q = (lr_r * pb.precond[pb.preshape])[:, None] * grad[:, 3:]
+    new = torch.cat([theta[:, :3] - step_t, Q.normalize(theta[:, 3:] - step_q)], dim=-1)
+    return torch.where(frozen[:, None], theta, new)
+
+
+def lift_off_table(pb: Problem, theta: Tensor, min_z: Tensor, clearance: float, step: float) -> Tensor:
+    """Algorithm 3.1 lines 19-21: a hand closer than ``clearance`` to the table moves up ``step``."""
+    if not pb.has_table:
+        return theta
+    low = min_z < clearance
+    theta = theta.clone()
+    theta[:, 2] = theta[:, 2] + step * low.to(theta.dtype)
+    return theta
+
+
+def run_sgd(
+    pb: Problem,
+    theta: Tensor,
+    iterations: int,
+    k0: int,
+    batch_fraction_of,
+    w_com: float,
+    w_ct: float,
+    tol: float,
+    lr_t: float,
+    lr_r: float,
+    clearance: float,
+    table_step: float,
+    margin: float,
+    history: History | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Iterations ``k0 .. k0 + iterations - 1`` of batched SGD-ICP.
+
+    A particle whose relative loss change ρ falls to ``tol`` while free of collisions is
+    converged and stops moving; a colliding particle is never converged (lines 22-25).
+
+    Besides the final iterate, the last iterate of each particle that the in-loop test found free
+    of collisions is kept: a particle that ends oscillating at an object's surface still offers
+    the free pose it had an iteration earlier.
+
+    Returns:
+        the candidate θ of each particle (its final iterate, or its last collision-free one when
+        the final one collides) and the converged mask.
+    """
+    J = theta.shape[0]
+    converged = torch.zeros(J, dtype=torch.bool, device=theta.device)
+    last_free = theta.clone()
+    had_free = torch.zeros(J, dtype=torch.bool, device=theta.device)
+    prev = None
+    for k in range(k0, k0 + iterations):
+        step = evaluate(pb, theta, batch_fraction_of(k), w_com, w_ct, margin)
+        last_free = torch.where(step.colliding[:, None], last_free, theta)
+        had_free = had_free | ~step.colliding
+        if prev is not None:
+            rho = (step.loss - prev).abs() / prev.clamp_min(1e-12)
+            converged = converged | ((rho <= tol) & ~step.colliding)
+        converged = converged & ~step.colliding
+        theta = sgd_update(pb, theta, step.grad, converged, lr_t, lr_r)
+        theta = lift_off_table(pb, theta, step.min_z, clearance, table_step)
+        prev = step.loss
+        if history is not None:
+            history.loss.append(float(step.loss.mean()))
+            history.colliding.append(int(step.colliding.sum()))
+            history.converged.append(int(converged.sum()))
+    use_free = step.colliding & had_free
+    return torch.where(use_free[:, None], last_free, theta), converged

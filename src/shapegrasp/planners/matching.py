@@ -1,0 +1,309 @@
+"""Shape-matching terms shared by the planners (thesis chapter 3): losses, analytic gradients,
+collision detection with the gripper's SDF, and the collision gradient.
+
+Particles are poses ``θ (J, 7)`` of the **TCP frame** of their preshape: the gripper frame moved
+to the preshape's tool centre point. Rotating about the TCP instead of the flange decouples the
+rotation and translation gradients (a rotation no longer swings the contact surface 10 cm around
+the wrist), which is what lets the SGD step size of 1 (Table 4.1) work for both. The flange pose
+is recovered at the end as ``T_obj_grip = θ ∘ (−tcp, identity)``.
+
+Eqs. 3.3-3.6: with pairs ``(s'_i, r̂_i)``, residuals ``e_i = s'_i − r̂_i`` and weights ``ŵ_i``
+(summing to one), the gradient of ``½ Σ ŵ_i ‖e_i‖²`` is ``Σ ŵ_i e_i`` in translation and
+``Σ ŵ_i (∂R(q)/∂q · s_i)ᵀ e_i`` in rotation. The rotation part only needs the 3x3 moment
+``M = Σ ŵ_i e_i s_iᵀ``: with ``q = (w, v)``, ``c = Σ ŵ_i s_i × e_i`` and ``τ = tr M``,
+
+    ∂/∂w = 2 (w τ + v·c),   ∂/∂v = 2 (−τ v + Mᵀ v + M v + w c).
+
+Nearest neighbours in the object cloud come from a closest-point field (an exact Euclidean
+distance transform of the voxelised cloud, :class:`ObjectField`), so every lookup is a gather
+instead of a search: the SPEC measured brute-force neighbours at 0.17 s per iteration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from jaxtyping import Bool, Float, Int
+from scipy import ndimage
+from torch import Tensor
+
+from shapegrasp.geometry import quaternion as Q
+from shapegrasp.geometry.grid import GridSpec
+
+__all__ = [
+    "ObjectField",
+    "StackedField",
+    "transform",
+    "quat_grad_from_moment",
+    "matching_loss_and_grad",
+    "pair_grad",
+    "CollisionResult",
+    "collide",
+]
+
+
+# ---------------------------------------------------------------------------------------------
+# closest-point field of the object cloud
+
+
+class _EDTGrid:
+    """Nearest-point index for every cell of a grid, from an exact Euclidean distance transform."""
+
+    def __init__(self, points: np.ndarray, spec: GridSpec):
+        nx, ny, nz = spec.shape
+        u = np.rint((points - np.asarray(spec.origin)) / spec.voxel).astype(np.int64)
+        u = np.clip(u, 0, np.asarray(spec.shape) - 1)
+        flat = (u[:, 2] * ny + u[:, 1]) * nx + u[:, 0]
+        rep = np.full(nx * ny * nz, -1, dtype=np.int64)
+        rep[flat] = np.arange(len(points))
+        empty = (rep < 0).reshape(nz, ny, nx)
+        iz, iy, ix = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
+        self.spec = spec
+        self.index = rep[((iz * ny + iy) * nx + ix).reshape(-1)]  # (cells,) point index per cell
+
+
+class _Indexer:
+    """Nearest-cell flat indices for a grid, in as few passes over the points as possible."""
+
+    def __init__(self, spec: GridSpec, device: torch.device, dtype: torch.dtype):
+        nx, ny, nz = spec.shape
+        self.scale = torch.tensor(1.0 / spec.voxel, dtype=dtype, device=device)
+        self.offset = -torch.as_tensor(spec.origin, dtype=dtype, device=device) / spec.voxel
+        self.upper = torch.as_tensor([nx - 1, ny - 1, nz - 1], dtype=dtype, device=device)
+        self.zero = torch.zeros(3, dtype=dtype, device=device)
+        # float strides: exact for flat indices below 2**24 (float32) / 2**53 (float64)
+        self.strides = torch.tensor([1.0, nx, nx * ny], dtype=dtype, device=device)
+
+    def __call__(self, q: Tensor, offset: Tensor | None = None) -> Tensor:
+        u = torch.addcmul(self.offset, q, self.scale).round_()
+        u = torch.clamp(u, self.zero, self.upper)
+        flat = u @ self.strides
+        if offset is not None:
+            flat = flat + offset
+        return flat.long()
+
+
+@dataclass
+class ObjectField:
+    """Approximate closest point of the object cloud R for any query point.
+
+    Each cell of a grid around the object stores the point of R in the nearest occupied cell (an
+    exact Euclidean distance transform, ``scipy.ndimage``). Queries read their nearest cell, so
+    within the grid the result is the true nearest neighbour up to about one cell; queries outside
+    are clamped to the grid's border, which still points them at the side of the object they face.
+    """
+
+    points: Float[Tensor, "N 3"]
+    spec: GridSpec
+    index: Int[Tensor, "C"]
+
+    def __post_init__(self):
+        self._indexer = _Indexer(self.spec, self.points.device, self.points.dtype)
+
+    @staticmethod
+    def build(
+        points: np.ndarray, device: torch.device, dtype: torch.dtype, voxel: float = 0.004, margin: float = 0.04
+    ) -> "ObjectField":
+        lo, hi = points.min(0), points.max(0)
+        g = _EDTGrid(points, GridSpec.around(lo, hi, voxel, margin))
+        return ObjectField(
+            points=torch.as_tensor(points, dtype=dtype, device=device),
+            spec=g.spec,
+            index=torch.as_tensor(g.index, device=device),
+        )
+
+    def nearest_index(self, q: Float[Tensor, "... 3"]) -> Int[Tensor, "..."]:
+        return self.index[self._indexer(q)]
+
+    def nearest(self, q: Float[Tensor, "... 3"]) -> Float[Tensor, "... 3"]:
+        """Closest object point of each query point."""
+        return self.points[self.nearest_index(q)]
+
+
+@dataclass
+class StackedField:
+    """Per-preshape grids (SDF values or nearest-S indices) stacked along one flat axis.
+
+    The thesis spreads the preshapes' SDFs apart in space with a constant offset so that one
+    lookup serves all of them (§3.3.5); stacking the grids and offsetting the flat cell index by
+    ``preshape × cells`` is the same idea without the geometry.
+    """
+
+    spec: GridSpec
+    values: Tensor  # (P * cells,)
+    cells: int
+
+    @staticmethod
+    def of(spec: GridSpec, grids: Tensor, dtype: torch.dtype = torch.float32) -> "StackedField":
+        P = grids.shape[0]
+        return StackedField(spec, grids.reshape(P, -1).reshape(-1).contiguous(), int(grids[0].numel()))
+
+    def indexer(self, dtype: torch.dtype) -> _Indexer:
+        key = str(dtype)
+        cache = self.__dict__.setdefault("_indexers", {})
+        if key not in cache:
+            cache[key] = _Indexer(self.spec, self.values.device, dtype)
+        return cache[key]
+
+    def lookup(self, points_grip: Float[Tensor, "... 3"], preshape: Int[Tensor, "..."]) -> Tensor:
+        """Nearest-cell value for points in the gripper frame (clamped to the grid border)."""
+        offset = (preshape * self.cells).to(points_grip.dtype)
+        return self.values[self.indexer(points_grip.dtype)(points_grip, offset)]
+
+    def trilinear(self, points_grip: Float[Tensor, "M 3"], preshape: Int[Tensor, "M"]) -> Float[Tensor, "M"]:
+        """Trilinear value (distance fields), plus the distance to the grid box outside it."""
+        dt, dev = points_grip.dtype, points_grip.device
+        nx, ny, nz = self.spec.shape
+        o = torch.as_tensor(self.spec.origin, dtype=dt, device=dev)
+        up = torch.as_tensor(np.asarray(self.spec.shape) - 1, dtype=dt, device=dev)
+        u = (points_grip - o) / self.spec.voxel
+        uc = torch.minimum(torch.maximum(u, torch.zeros_like(up)), up)
+        excess = (u - uc).norm(dim=-1) * self.spec.voxel
+        i0 = torch.minimum(uc.floor(), up - 1).long()
+        f = uc - i0.to(dt)
+        base = ((i0[:, 2] * ny + i0[:, 1]) * nx + i0[:, 0]) + preshape * self.cells
+        v = self.values
+        fx, fy, fz = f.unbind(-1)
+        sy, sz = nx, nx * ny
+        c00 = torch.lerp(v[base], v[base + 1], fx)
+        c01 = torch.lerp(v[base + sy], v[base + sy + 1], fx)
+        c10 = torch.lerp(v[base + sz], v[base + sz + 1], fx)
+        c11 = torch.lerp(v[base + sz + sy], v[base + sz + sy + 1], fx)
+        return torch.lerp(torch.lerp(c00, c01, fy), torch.lerp(c10, c11, fy), fz) + excess
+
+
+# ---------------------------------------------------------------------------------------------
+# losses and gradients
+
+
+def transform(theta: Float[Tensor, "J 7"], points: Float[Tensor, "J N 3"]) -> Float[Tensor, "J N 3"]:
+    """``R(q) p + t`` per particle."""
+    R = Q.to_rotmat(theta[:, 3:])
+    return torch.baddbmm(theta[:, None, :3], points, R.transpose(1, 2))
+
+
+def quat_grad_from_moment(q: Float[Tensor, "J 4"], M: Float[Tensor, "J 3 3"]) -> Float[Tensor, "J 4"]:
+    """Rotation part of eq. 3.6 from the moment ``M = Σ ŵ e sᵀ`` (see the module docstring)."""
+    w, v = q[:, :1], q[:, 1:]
+    tau = M.diagonal(dim1=1, dim2=2).sum(-1, keepdim=True)  # (J, 1)
+    c = torch.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0], M[:, 1, 0] - M[:, 0, 1]], dim=-1)
+    Mv = (M @ v.unsqueeze(-1)).squeeze(-1)
+    MTv = (M.transpose(1, 2) @ v.unsqueeze(-1)).squeeze(-1)
+    gw = 2.0 * (w * tau + (v * c).sum(-1, keepdim=True))
+    gv = 2.0 * (-tau * v + MTv + Mv + w * c)
+    return torch.cat([gw, gv], dim=-1)
+
+
+def pair_grad(
+    theta: Float[Tensor, "J 7"], s_local: Float[Tensor, "J N 3"], e: Float[Tensor, "J N 3"], w: Float[Tensor, "J N"]
+) -> Float[Tensor, "J 7"]:
+    """Gradient of ``½ Σ w_i ‖e_i‖²`` for residuals ``e = R s + t − r`` (eqs. 2.27-2.28)."""
+    g_t = (w.unsqueeze(-1) * e).sum(1)
+    M = torch.einsum("jn,jna,jnb->jab", w, e, s_local)
+    return torch.cat([g_t, quat_grad_from_moment(theta[:, 3:], M)], dim=-1)
+
+
+def matching_loss_and_grad(
+    theta: Float[Tensor, "J 7"],
+    S: Float[Tensor, "J N 3"],
+    weights: Float[Tensor, "J N"],
+    field: ObjectField,
+    com: Float[Tensor, "3"],
+    w_com: float,
+    w_ct: float,
+) -> tuple[Float[Tensor, "J"], Float[Tensor, "J"], Float[Tensor, "J 7"]]:
+    """``L = w_com L_com + w_ct L_ct`` (eq. 3.2 / 4.2) and the gradient of ``½ L`` (eqs. 3.5-3.6).
+
+    ``S`` is each particle's inner-surface cloud in its TCP frame, so the TCP is the origin and
+    ``L_com = ‖t − CoM‖²`` (eq. 3.4). ``weights`` select the mini-batch of pairs (zero = unused).
+
+    Returns:
+        total loss ``(J,)``, contact loss ``L_ct (J,)``, gradient ``(J, 7)``.
+    """
+    Sw = transform(theta, S)  # (J, N, 3) in the object frame
+    r = field.nearest(Sw)  # (J, N, 3) closest object points
+    e = Sw - r
+    wn = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
+    L_ct = (wn * (e * e).sum(-1)).sum(1)
+    e_com = theta[:, :3] - com  # TCP - CoM
+    L_com = (e_com * e_com).sum(-1)
+    g = pair_grad(theta, S, e, wn * w_ct)
+    g[:, :3] += w_com * e_com
+    return w_com * L_com + w_ct * L_ct, L_ct, g
+
+
+# ---------------------------------------------------------------------------------------------
+# collisions
+
+
+@dataclass
+class CollisionResult:
+    """Which particles collide and the gradient that moves them out (eq. 3.7)."""
+
+    colliding: Bool[Tensor, "J"]  # any object point inside the hand
+    grad: Float[Tensor, "J 7"]  # gradient of ½ L_col (zero for free particles)
+    loss: Float[Tensor, "J"]  # L_col (zero for free particles)
+    depth: Float[Tensor, "J"]  # most negative SDF value seen (0 when free), metres
+
+
+def collide(
+    theta: Float[Tensor, "J 7"],
+    preshape: Int[Tensor, "J"],
+    tcp: Float[Tensor, "P 3"],
+    points_obj: Float[Tensor, "M 3"],
+    sdf: StackedField,
+    nn: StackedField,
+    S: Float[Tensor, "P Ns 3"],
+    active: Bool[Tensor, "J"] | None = None,
+    margin: float = 0.0,
+) -> CollisionResult:
+    """Collision test of each particle's hand against ``points_obj`` with the preshape SDFs.
+
+    The points are inverse-transformed into each particle's gripper frame (the thesis's
+    ``R'``) and read from the nearest SDF cell. For the colliding points ``r_col`` the nearest
+    inner-surface points ``s'`` come from the nearest-S field, and the pairs give the gradient of
+    ``L_col = 1/N_col Σ ‖r_col − s'‖²`` through eqs. 2.27-2.28.
+
+    Args:
+        active: particles worth testing (e.g. near the object); others count as free.
+        margin: a point with SDF below ``margin`` (metres) counts as colliding.
+    """
+    J = theta.shape[0]
+    dev, dt = theta.device, theta.dtype
+    grad = torch.zeros(J, 7, dtype=dt, device=dev)
+    loss = torch.zeros(J, dtype=dt, device=dev)
+    depth = torch.zeros(J, dtype=dt, device=dev)
+    colliding = torch.zeros(J, dtype=torch.bool, device=dev)
+    idx = torch.arange(J, device=dev) if active is None else active.nonzero().squeeze(-1)
+    if idx.numel() == 0:
+        return CollisionResult(colliding, grad, loss, depth)
+    th = theta[idx]
+    R = Q.to_rotmat(th[:, 3:])  # (A, 3, 3)
+    pre = preshape[idx]
+    # object points in the TCP frame, then the gripper frame: p_grip = Rᵀ (p − t) + tcp
+    local = torch.baddbmm((tcp[pre] - (th[:, None, :3] @ R).squeeze(1)).unsqueeze(1), points_obj.expand(len(idx), -1, -1), R)
+    vals = sdf.lookup(local, pre[:, None])  # (A, M)
+    hit = vals < margin
+    a_col, m_col = hit.nonzero(as_tuple=True)
+    if a_col.numel() == 0:
+        return CollisionResult(colliding, grad, loss, depth)
+    any_hit = hit.any(1)
+    colliding[idx] = any_hit
+    depth[idx] = torch.where(any_hit, vals.min(1).values.clamp(max=0.0), torch.zeros_like(vals[:, 0]))
+    # nearest inner-surface point of each colliding object point
+    p_grip = local[a_col, m_col]  # (K, 3)
+    s_idx = nn.lookup(p_grip, pre[a_col]).long()
+    s_local = S[pre[a_col], s_idx] - tcp[pre[a_col]]  # (K, 3) in the TCP frame
+    th_k = th[a_col]
+    s_world = (Q.to_rotmat(th_k[:, 3:]) @ s_local.unsqueeze(-1)).squeeze(-1) + th_k[:, :3]
+    e = s_world - points_obj[m_col]  # pairs (s', r_col)
+    n_col = hit.sum(1).clamp_min(1).to(dt)  # (A,)
+    w = 1.0 / n_col[a_col]
+    g_t = torch.zeros(len(idx), 3, dtype=dt, device=dev).index_add_(0, a_col, w[:, None] * e)
+    M = torch.zeros(len(idx), 3, 3, dtype=dt, device=dev).index_add_(0, a_col, w[:, None, None] * e[:, :, None] * s_local[:, None, :])
+    l = torch.zeros(len(idx), dtype=dt, device=dev).index_add_(0, a_col, w * (e * e).sum(-1))
+    grad[idx] = torch.cat([g_t, quat_grad_from_moment(th[:, 3:], M)], dim=-1)
+    loss[idx] = l
+    return CollisionResult(colliding, grad, loss, depth)

@@ -1,0 +1,187 @@
+"""Everything a plan needs as tensors on one device: the gripper's preshapes, the object's
+closest-point field, the collision points and the initial particles.
+
+Particles are grouped by preshape: particle ``j`` uses preshape ``j // n`` and all preshapes
+start from the same ``n`` poses (thesis Table 4.1: "number of initializations per preshape").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from shapegrasp.geometry import sampling
+from shapegrasp.geometry import quaternion as Q
+from shapegrasp.grippers.gripper import Gripper
+from shapegrasp.planners.config import InitConfig
+from shapegrasp.planners.matching import ObjectField, StackedField
+
+__all__ = ["Problem", "build_problem", "initial_tcp_poses", "facing_direction"]
+
+
+@dataclass
+class Problem:
+    """Tensors of one planning problem (planning frame: z up, table at z = 0 when present)."""
+
+    gripper: Gripper
+    P: int  # preshapes
+    n: int  # particles per preshape
+    preshape: Tensor  # (J,) preshape index of each particle
+    S_tcp: Tensor  # (P, Ns, 3) inner surface in the TCP frame, moved out by the standoff (matched)
+    S_true_tcp: Tensor  # (P, Ns, 3) the inner surface itself, TCP frame (reported errors)
+    S_w: Tensor  # (P, Ns) 1 = real point, 0 = padding
+    S_grip: Tensor  # (P, Ns, 3) inner surface in the gripper frame
+    tcp: Tensor  # (P, 3) TCP in the gripper frame
+    hull_tcp: Tensor  # (P, Nh, 3) extreme points of the hand, TCP frame
+    G_tcp: Tensor  # (P, Ng, 3) full surface, TCP frame
+    G_w: Tensor  # (P, Ng)
+    sdf: StackedField  # preshape SDFs (gripper frame)
+    nn: StackedField  # nearest inner-surface point index (gripper frame)
+    precond: Tensor  # (P,) rotation preconditioner A of eq. 2.26
+    hand_radius: Tensor  # (P,) radius of the hand around its TCP, m
+    field: ObjectField  # closest point in R
+    object_points: Tensor  # (N, 3) R
+    scene_points: Tensor  # (M, 3) C, for the final collision check
+    col_pool: Tensor  # (Mp, 3) points of C the in-loop collision test draws from
+    col_count: int  # points drawn per iteration
+    com: Tensor  # (3,)
+    obj_radius: float  # radius of R around the CoM, m
+    has_table: bool
+    theta0: Tensor  # (J, 7) initial TCP-frame poses
+    generator: torch.Generator
+    device: torch.device
+    dtype: torch.dtype
+
+    @property
+    def J(self) -> int:
+        return self.P * self.n
+
+    def collision_batch(self) -> Tensor:
+        """A fresh random subset of the collision points (``col_count`` of them)."""
+        if self.col_count >= len(self.col_pool):
+            return self.col_pool
+        idx = torch.randperm(len(self.col_pool), generator=self.generator)[: self.col_count]
+        return self.col_pool[idx.to(self.device)]
+
+
+def facing_direction(init: InitConfig, viewpoint: np.ndarray | None, com: np.ndarray) -> tuple[float, float, float]:
+    """Horizontal direction towards the robot: configured, else towards the sensor, else -x."""
+    if init.facing is not None:
+        return tuple(float(v) for v in init.facing)
+    if viewpoint is not None:
+        d = np.asarray(viewpoint, dtype=np.float64)[:2] - np.asarray(com)[:2]
+        if np.linalg.norm(d) > 1e-6:
+            d = d / np.linalg.norm(d)
+            return (float(d[0]), float(d[1]), 0.0)
+    return (-1.0, 0.0, 0.0)
+
+
+def initial_tcp_poses(
+    init: InitConfig,
+    com: Tensor,
+    radius: float,
+    facing: tuple[float, float, float],
+    tcp: Tensor,
+    generator: torch.Generator,
+) -> Tensor:
+    """``(n, 7)`` TCP-frame start poses shared by every preshape.
+
+    Fibonacci: TCP on a sphere of ``radius`` around the CoM, approaching it. Gaussian mixture: the
+    user's means are flange poses; they are moved to the TCP of the first preshape.
+    """
+    n = init.per_preshape
+    if init.method == "fibonacci":
+        return sampling.fibonacci_init(
+            n, com, radius, 0.0, n_top_down=init.top_down, facing=facing, min_elevation=math.radians(init.min_elevation_deg)
+        )
+    means = torch.as_tensor(init.gmm_means, dtype=com.dtype, device=com.device)  # (M, 7) flange poses
+    means = torch.cat([means[:, :3] + Q.rotate(Q.normalize(means[:, 3:]), tcp[0].expand(len(means), 3)), Q.normalize(means[:, 3:])], -1)
+    return sampling.gaussian_mixture_init(
+        n, means, init.gmm_std_translation, math.radians(init.gmm_std_rotation_deg), generator=generator
+    )
+
+
+def build_problem(
+    planning_input,
+    gripper: Gripper,
+    init: InitConfig,
+    collision_points: int,
+    device: torch.device,
+    seed: int,
+    dtype: torch.dtype = torch.float32,
+    standoff: float = 0.0,
+    max_inner: int | None = None,
+) -> Problem:
+    """Move the inputs to ``device`` and set up the particles.
+
+    ``standoff`` (m) moves the matched copy of S out along its normals, so that matching it onto
+    the object leaves that much room between the real surfaces; the collision test, which only
+    ever sees the hand's true SDF, then stops flagging poses that merely touch the object.
+    """
+    gen = torch.Generator(device="cpu").manual_seed(int(seed))
+    gt = gripper.tensors(device, dtype, max_inner)
+    P = gt.S.shape[0]
+    R_np = np.asarray(planning_input.object_points, dtype=np.float64)
+    C_np = np.asarray(planning_input.scene_points, dtype=np.float64)
+    com_np = np.asarray(planning_input.com, dtype=np.float64)
+
+    tcp = gt.tcp  # (P, 3)
+    S_tcp = gt.S + standoff * gt.S_n - tcp[:, None]
+    G_tcp = gt.G - tcp[:, None]
+    hull_tcp = gt.hull - tcp[:, None]
+    # Preconditioner: a Gauss-Newton-like rotation step. For points at mean squared radius ρ²
+    # about the TCP, a small rotation φ changes the quaternion by φ/2 and the loss curvature is
+    # about (2/3) ρ², which gives A = 3 / (8 ρ²) on the quaternion gradient.
+    rho2 = ((S_tcp**2).sum(-1) * gt.S_w).sum(1) / gt.S_w.sum(1)
+    precond = 3.0 / (8.0 * rho2)
+    hand_radius = torch.where(gt.G_w > 0, G_tcp.norm(dim=-1), torch.zeros_like(gt.G_w)).max(1).values
+
+    field = ObjectField.build(R_np, device, dtype)
+    obj_radius = float(np.linalg.norm(R_np - com_np, axis=1).max())
+    # In-loop collision points: with a table, the plane itself is tested analytically against
+    # the hand's extreme points, so the points above it are enough. Each iteration draws a fresh
+    # subset (a mini-batch for the collision test); the final check uses all of C.
+    pool = C_np[C_np[:, 2] > 0.002] if planning_input.has_table else C_np
+    if len(pool) == 0:
+        pool = C_np
+    com = torch.as_tensor(com_np, dtype=dtype, device=device)
+    facing = facing_direction(init, getattr(planning_input, "viewpoint", None), com_np)
+    radius = obj_radius + init.clearance
+    theta_n = initial_tcp_poses(init, com.cpu().to(torch.float64), radius, facing, tcp.cpu().to(torch.float64), gen)
+    n = theta_n.shape[0]
+    theta0 = theta_n.to(device=device, dtype=dtype).repeat(P, 1)  # (P * n, 7), preshape-major
+    preshape = torch.arange(P, device=device).repeat_interleave(n)
+    return Problem(
+        gripper=gripper,
+        P=P,
+        n=n,
+        preshape=preshape,
+        S_tcp=S_tcp,
+        S_true_tcp=gt.S - tcp[:, None],
+        S_w=gt.S_w,
+        S_grip=gt.S,
+        tcp=tcp,
+        hull_tcp=hull_tcp,
+        G_tcp=G_tcp,
+        G_w=gt.G_w,
+        sdf=StackedField.of(gt.sdf_grid, gt.sdf),
+        nn=StackedField.of(gt.nn_grid, gt.nn_index),
+        precond=precond,
+        hand_radius=hand_radius,
+        field=field,
+        object_points=torch.as_tensor(R_np, dtype=dtype, device=device),
+        scene_points=torch.as_tensor(C_np, dtype=dtype, device=device),
+        col_pool=torch.as_tensor(pool, dtype=dtype, device=device),
+        col_count=min(int(collision_points), len(pool)),
+        com=com,
+        obj_radius=obj_radius,
+        has_table=bool(planning_input.has_table),
+        theta0=theta0,
+        generator=gen,
+        device=device,
+        dtype=dtype,
+    )

@@ -1,0 +1,153 @@
+"""Final evaluation and ranking of the particles (Algorithm 3.1 line 32, Algorithm 4.1 line 21).
+
+The in-loop test reads the nearest SDF cell for a subset of the collision points; here every
+particle is checked against the whole object+table cloud C with trilinear SDF values near the
+surface, and the matching error is recomputed with exact nearest neighbours over all of S.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch import Tensor
+
+from shapegrasp.geometry import quaternion as Q
+from shapegrasp.geometry import transforms as tf
+from shapegrasp.planners.icp import hand_min_z
+from shapegrasp.planners.matching import transform
+from shapegrasp.planners.problem import Problem
+from shapegrasp.planners.result import PREGRASP_DISTANCE, Grasp
+
+__all__ = ["Evaluation", "matching_metrics", "rank_particles", "clearance", "tcp_to_flange", "to_grasps"]
+
+
+@dataclass
+class Evaluation:
+    """Exact per-particle metrics, each of shape (J,)."""
+
+    loss: Tensor  # w_com · com_distance² + w_ct · matching_error
+    matching_error: Tensor  # mean squared distance from S to R, m²
+    com_distance: Tensor  # |TCP − CoM|, m
+    clearance: Tensor  # smallest SDF over C (and height above the table), m
+    free: Tensor  # bool: no point of C inside the hand and the hand above the table
+
+
+def clearance(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int = 64) -> Tensor:
+    """Smallest SDF value over all of C for each particle (m)."""
+    J = theta.shape[0]
+    out = torch.empty(J, dtype=theta.dtype, device=theta.device)
+    C = pb.scene_points
+    for s in range(0, J, chunk):
+        th = theta[s : s + chunk]
+        pre = preshape[s : s + chunk]
+        R = Q.to_rotmat(th[:, 3:])
+        local = torch.baddbmm((pb.tcp[pre] - (th[:, None, :3] @ R).squeeze(1)).unsqueeze(1), C.expand(len(th), -1, -1), R)
+        vals = pb.sdf.lookup(local, pre[:, None])  # (c, M) nearest cell: within a cell diagonal
+        near = vals < 2.0 * pb.sdf.spec.voxel
+        a, m = near.nonzero(as_tuple=True)
+        if a.numel():
+            vals = vals.clone()
+            vals[a, m] = pb.sdf.trilinear(local[a, m], pre[a])
+        out[s : s + chunk] = vals.min(dim=1).values
+    return out
+
+
+def matching_metrics(pb: Problem, theta: Tensor, w_com: float, w_ct: float) -> tuple[Tensor, Tensor, Tensor]:
+    """Exact matching error of the true inner surface S against all of R (m²), |TCP − CoM| (m),
+    and the loss ``w_com · |TCP − CoM|² + w_ct · matching error``."""
+    pre = pb.preshape
+    w = pb.S_w[pre]
+    Sw = transform(theta, pb.S_true_tcp[pre])  # (J, Ns, 3)
+    tree = cKDTree(pb.object_points.detach().cpu().numpy().astype(np.float64))
+    d, _ = tree.query(Sw.detach().cpu().numpy().reshape(-1, 3).astype(np.float64), workers=-1)
+    d2 = torch.as_tensor(d.reshape(Sw.shape[:2]) ** 2, dtype=theta.dtype, device=theta.device)
+    matching_error = (d2 * w).sum(1) / w.sum(1)
+    com_distance = (theta[:, :3] - pb.com).norm(dim=-1)
+    return matching_error, com_distance, w_com * com_distance**2 + w_ct * matching_error
+
+
+def rank_particles(
+    pb: Problem, theta: Tensor, w_com: float, w_ct: float, max_grasps: int | None, chunk: int = 64
+) -> tuple[Tensor, Evaluation, int]:
+    """Collision-free particles in increasing loss, at most ``max_grasps`` of them.
+
+    The exact collision test (all of C, trilinear SDF near the surface) runs lazily in order of
+    increasing loss, a chunk at a time, until enough free particles are found.
+
+    Returns:
+        particle indices (best first), the :class:`Evaluation` of all particles (clearance and
+        freedom are valid for the checked ones), and how many were checked.
+    """
+    J = theta.shape[0]
+    me, cd, loss = matching_metrics(pb, theta, w_com, w_ct)
+    clear = torch.full((J,), float("nan"), dtype=theta.dtype, device=theta.device)
+    free = torch.zeros(J, dtype=torch.bool, device=theta.device)
+    by_loss = torch.argsort(loss, stable=True)
+    z = hand_min_z(pb, theta) if pb.has_table else None
+    limit = J if not max_grasps else int(max_grasps)
+    checked = 0
+    for s in range(0, J, chunk):
+        idx = by_loss[s : s + chunk]
+        c = clearance(pb, theta[idx], pb.preshape[idx])
+        ok = c >= 0
+        if z is not None:
+            c = torch.minimum(c, z[idx])
+            ok = ok & (z[idx] >= 0)
+        clear[idx] = c
+        free[idx] = ok
+        checked += len(idx)
+        if int(free.sum()) >= limit:
+            break
+    order = by_loss[:checked][free[by_loss[:checked]]][:limit]
+    return order, Evaluation(loss, me, cd, clear, free), checked
+
+
+def tcp_to_flange(theta_tcp: Tensor, tcp: Tensor) -> Tensor:
+    """Flange pose ``T_obj_grip`` from a TCP-frame pose: ``t_flange = t − R(q) tcp``."""
+    t = theta_tcp[:, :3] - Q.rotate(theta_tcp[:, 3:], tcp)
+    return torch.cat([t, theta_tcp[:, 3:]], dim=-1)
+
+
+def to_grasps(
+    pb: Problem,
+    theta: Tensor,
+    order: Tensor,
+    ev: Evaluation,
+    score: Tensor,
+    T_cloud_plan: np.ndarray,
+    energy: Tensor | None = None,
+    preshape: Tensor | None = None,
+) -> list[Grasp]:
+    """Ranked :class:`Grasp` es, in the input cloud's frame, for the particles in ``order``."""
+    if order.numel() == 0:
+        return []
+    pre = (pb.preshape if preshape is None else preshape)[order]
+    th = theta[order].to(torch.float64).cpu()
+    T_cp = torch.as_tensor(np.asarray(T_cloud_plan, dtype=np.float64)).expand(len(order), 7)
+    flange = tf.compose_poses(T_cp, tcp_to_flange(th, pb.tcp[pre].to(torch.float64).cpu()))
+    back = torch.tensor([0.0, 0.0, -PREGRASP_DISTANCE], dtype=torch.float64)
+    pregrasp = tf.translate_along_local(flange, back)
+    tcp_cloud = Q.rotate(T_cp[:, 3:], th[:, :3]) + T_cp[:, :3]
+    out = []
+    for i, j in enumerate(order.tolist()):
+        p = pb.gripper.preshapes[int(pre[i])]
+        out.append(
+            Grasp(
+                pose=flange[i].numpy(),
+                preshape=p.name,
+                preshape_index=p.index,
+                joints=dict(p.joints),
+                matching_error=float(ev.matching_error[j]),
+                clearance=float(ev.clearance[j]),
+                com_distance=float(ev.com_distance[j]),
+                score=float(score[j]),
+                pregrasp=pregrasp[i].numpy(),
+                tcp=tcp_cloud[i].numpy(),
+                energy=None if energy is None else float(energy[j]),
+                particle=j,
+            )
+        )
+    return out
