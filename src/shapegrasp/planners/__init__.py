@@ -20,6 +20,7 @@ __all__ = ["plan", "METHODS", "register_method", "Grasp", "PlanResult"]
 
 # name -> (runner(planning_input, gripper, config, device, seed) -> PlanResult, config builder)
 _REGISTRY: dict[str, tuple[Callable, Callable[[dict | None], Any]]] = {}
+_BUILTIN_LOADED = False
 
 
 def register_method(name: str, runner: Callable, config_builder: Callable[[dict | None], Any]) -> None:
@@ -28,6 +29,10 @@ def register_method(name: str, runner: Callable, config_builder: Callable[[dict 
 
 
 def _register_builtin() -> None:
+    global _BUILTIN_LOADED
+    if _BUILTIN_LOADED:
+        return
+    _BUILTIN_LOADED = True
     from shapegrasp.planners.as_icp import plan_as_icp
     from shapegrasp.planners.config import config_from_dict
     from shapegrasp.planners.sgd_icp import plan_sgd_icp
@@ -43,12 +48,11 @@ def _register_builtin() -> None:
 
 
 def methods() -> tuple[str, ...]:
-    if not _REGISTRY:
-        _register_builtin()
+    _register_builtin()
     return tuple(_REGISTRY)
 
 
-METHODS = ("sgd-icp", "as-icp", "hybrid", "energy", "antipodal", "random")
+METHODS = ("sgd-icp", "as-icp", "hybrid", "energy", "antipodal", "random")  # the methods of this release
 
 
 def plan(
@@ -78,8 +82,7 @@ def plan(
     from shapegrasp.grippers import Gripper, load_gripper
     from shapegrasp.io.prepare import PlanningInput, prepare
 
-    if not _REGISTRY:
-        _register_builtin()
+    _register_builtin()
     if method not in _REGISTRY:
         raise ConfigError(f"unknown method {method!r}; choose from {', '.join(methods())}")
     g = gripper if isinstance(gripper, Gripper) else load_gripper(gripper)

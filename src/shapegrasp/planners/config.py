@@ -19,6 +19,8 @@ __all__ = [
     "InitConfig",
     "SGDICPConfig",
     "ASICPConfig",
+    "AntipodalConfig",
+    "RandomConfig",
     "config_from_dict",
     "config_to_dict",
     "load_config",
@@ -97,7 +99,72 @@ class ASICPConfig:
         return self.svgd_iterations + self.sgd_iterations
 
 
-DEFAULTS = {"sgd-icp": SGDICPConfig, "as-icp": ASICPConfig}
+@dataclass(frozen=True)
+class AntipodalConfig:
+    """GPD-style antipodal sampling baseline (ten Pas et al. 2017; docs/BASELINES.md).
+
+    Candidates = ``surface_points × approach_rotations``, twice that when the closing axis is
+    also tried reversed (``closing_flips``).
+    """
+
+    surface_points: int = 60  # surface points of R drawn (seeded) as grasp seeds
+    approach_rotations: int = 8  # approach directions per seed: rotations about the closing axis, evenly spaced
+    closing_flips: str = "auto"  # also try +y = -n: "auto" (for hands not symmetric under a half turn about +z: kg3, barrett), "always", "never"
+    normal_neighbours: int = 12  # k of the k-nearest-neighbour PCA normal estimate
+    partner_radius: float = 0.004  # radius of the cylinder cast along -n to find the antipodal partner point, m
+    width_margin: float = 0.01  # the chosen preshape opens at least this much wider than the local width, m (both sides)
+    scan_margin: float = 0.003  # the approach stops this far before the hand's (inflated) front surface touches a point, m
+    table_clearance: float = 0.003  # the approach stops this far above the table, m
+    friction: float = 0.5  # μ: contacts count as antipodal within the friction cone, half-angle atan(μ)
+    contact_band: float = 0.004  # closing-region points within this of a finger's extreme form its contact patch, m (alignment: the patch's median)
+    min_region_points: int = 6  # candidates with fewer object points between the fingers are dropped
+    occluded_alignment: float = 1.0  # single views: a finger side facing away from the sensor gets this × the seen side's alignment (0: off)
+    w_force_closure: float = 1.0  # score bonus for a candidate inside both friction cones
+    w_points: float = 0.2  # score weight of the normalised number of points between the fingers
+    w_com: float = 1.0  # score penalty per metre of TCP-to-CoM distance, 1/m
+    pregrasp_above_table: bool = True  # also reject a hand below the table at the pre-grasp waypoint (0.15 m back)
+    max_inner_points: int = 128  # inner-surface points for the reported matching error (as the ICP planners)
+    max_grasps: int = 50  # ranked grasps returned (0: every collision-free candidate)
+
+    def validate(self) -> None:
+        _positive(self, "surface_points", "approach_rotations", "normal_neighbours")
+        _positive(self, "partner_radius", "friction", "contact_band")
+        _non_negative(self, "width_margin", "scan_margin", "table_clearance", "min_region_points", "occluded_alignment")
+        _non_negative(self, "w_force_closure", "w_points", "w_com", "max_inner_points", "max_grasps")
+        if self.closing_flips not in ("auto", "always", "never"):
+            raise ConfigError(f"antipodal.closing_flips must be auto, always or never, got {self.closing_flips!r}")
+        if self.normal_neighbours < 3:
+            raise ConfigError("antipodal.normal_neighbours must be at least 3 (a plane needs three points)")
+
+
+@dataclass(frozen=True)
+class RandomConfig:
+    """Random-pose floor: uniform rotations, TCP near a random object point, collision-filtered."""
+
+    samples: int = 500  # random poses drawn (seeded) before the collision filter
+    position_noise: float = 0.03  # std of the Gaussian offset of the TCP from a random object point, m
+    pregrasp_above_table: bool = True  # also reject a hand below the table at the pre-grasp waypoint (as antipodal)
+    max_inner_points: int = 128  # inner-surface points for the reported matching error (as the ICP planners)
+    max_grasps: int = 50  # ranked grasps returned (0: every collision-free sample)
+
+    def validate(self) -> None:
+        _positive(self, "samples")
+        _non_negative(self, "position_noise", "max_inner_points", "max_grasps")
+
+
+def _positive(cfg: Any, *names: str) -> None:
+    for n in names:
+        if not getattr(cfg, n) > 0:
+            raise ConfigError(f"{n} must be positive (got {getattr(cfg, n)!r})")
+
+
+def _non_negative(cfg: Any, *names: str) -> None:
+    for n in names:
+        if not getattr(cfg, n) >= 0:
+            raise ConfigError(f"{n} must not be negative (got {getattr(cfg, n)!r})")
+
+
+DEFAULTS = {"sgd-icp": SGDICPConfig, "as-icp": ASICPConfig, "antipodal": AntipodalConfig, "random": RandomConfig}
 
 
 def config_to_dict(cfg: Any) -> dict[str, Any]:
@@ -124,23 +191,34 @@ def _build(cls, data: dict[str, Any], where: str):
     for k, v in data.items():
         f = names[k]
         default = getattr(cls(), k)
-        if dataclasses.is_dataclass(default):
+        kind = str(f.type)  # the annotation as written (postponed evaluation)
+        if v is None and "None" in kind:
+            kwargs[k] = None
+        elif dataclasses.is_dataclass(default):
             kwargs[k] = _build(type(default), v, f"{where}.{k}")
-        elif isinstance(default, tuple) or k in ("facing", "gmm_means"):
-            kwargs[k] = None if v is None else tuple(tuple(x) if isinstance(x, (list, tuple)) else x for x in v)
-        elif isinstance(default, bool):
-            kwargs[k] = bool(v)
-        elif isinstance(default, int) and not isinstance(default, bool):
-            if isinstance(v, bool) or not float(v).is_integer():
+        elif kind.startswith("tuple") or isinstance(default, tuple):
+            if not isinstance(v, (list, tuple)):
+                raise ConfigError(f"{where}.{k}: expected a list, got {v!r}")
+            kwargs[k] = tuple(tuple(x) if isinstance(x, (list, tuple)) else x for x in v)
+        elif kind.startswith("bool"):
+            if not isinstance(v, bool):
+                raise ConfigError(f"{where}.{k}: expected true or false, got {v!r}")
+            kwargs[k] = v
+        elif kind.startswith("int"):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer():
                 raise ConfigError(f"{where}.{k}: expected an integer, got {v!r}")
             kwargs[k] = int(v)
-        elif isinstance(default, float) or default is None:
+        elif kind.startswith("float"):
             try:
-                kwargs[k] = None if v is None else float(v)
+                kwargs[k] = float(v)
             except (TypeError, ValueError):
                 raise ConfigError(f"{where}.{k}: expected a number, got {v!r}") from None
-            if kwargs[k] is not None and not math.isfinite(kwargs[k]):
+            if not math.isfinite(kwargs[k]):
                 raise ConfigError(f"{where}.{k}: must be finite")
+        elif kind.startswith("str"):
+            if not isinstance(v, str):
+                raise ConfigError(f"{where}.{k}: expected a string, got {v!r}")
+            kwargs[k] = v
         else:
             kwargs[k] = v
     return cls(**kwargs)
@@ -148,6 +226,10 @@ def _build(cls, data: dict[str, Any], where: str):
 
 def config_from_dict(method: str, data: dict[str, Any] | None) -> Any:
     """Config of ``method`` from a (partial) mapping; missing fields keep their defaults."""
+    if method not in DEFAULTS:
+        from shapegrasp.planners import methods
+
+        methods()  # planners that live in their own modules register their configs on import
     if method not in DEFAULTS:
         raise ConfigError(f"no configuration for method {method!r}")
     cfg = _build(DEFAULTS[method], data or {}, method)
@@ -167,6 +249,10 @@ def load_config(method: str, path: str) -> Any:
 
 
 def _validate(cfg: Any) -> None:
+    if not hasattr(cfg, "init"):  # configs without initial particles (the baselines) check themselves
+        if hasattr(cfg, "validate"):
+            cfg.validate()
+        return
     init = cfg.init
     if init.method not in ("fibonacci", "gmm"):
         raise ConfigError(f"init.method must be 'fibonacci' or 'gmm', got {init.method!r}")

@@ -21,7 +21,7 @@ from shapegrasp.planners.matching import transform
 from shapegrasp.planners.problem import Problem
 from shapegrasp.planners.result import PREGRASP_DISTANCE, Grasp
 
-__all__ = ["Evaluation", "matching_metrics", "rank_particles", "clearance", "tcp_to_flange", "to_grasps"]
+__all__ = ["Evaluation", "matching_metrics", "grasp_free", "free_in_order", "rank_particles", "clearance", "tcp_to_flange", "to_grasps"]
 
 
 @dataclass
@@ -69,39 +69,67 @@ def matching_metrics(pb: Problem, theta: Tensor, w_com: float, w_ct: float) -> t
     return matching_error, com_distance, w_com * com_distance**2 + w_ct * matching_error
 
 
-def rank_particles(
-    pb: Problem, theta: Tensor, w_com: float, w_ct: float, max_grasps: int | None, chunk: int = 64
-) -> tuple[Tensor, Evaluation, int]:
-    """Collision-free particles in increasing loss, at most ``max_grasps`` of them.
+def grasp_free(pb: Problem, theta: Tensor, preshape: Tensor, pregrasp: bool = True) -> tuple[Tensor, Tensor]:
+    """Exact freedom test of TCP-frame poses: ``(clearance (J,), free (J,))``.
 
-    The exact collision test (all of C, trilinear SDF near the surface) runs lazily in order of
-    increasing loss, a chunk at a time, until enough free particles are found.
+    Free means no point of C inside the hand, the hand above the table, and — with ``pregrasp``
+    — the same at the pre-grasp waypoint 15 cm back along the approach, where the execution
+    starts (a grasp whose waypoint is inside the table or the object cannot be reached).
+    """
+    c = clearance(pb, theta, preshape)
+    ok = c >= 0
+    if pb.has_table:
+        z = hand_min_z(pb, theta, preshape)
+        c = torch.minimum(c, z)
+        ok = ok & (z >= 0)
+    if pregrasp:
+        back = theta[:, :3] - PREGRASP_DISTANCE * Q.to_rotmat(theta[:, 3:])[:, :, 2]
+        th_back = torch.cat([back, theta[:, 3:]], dim=-1)
+        ok = ok & (clearance(pb, th_back, preshape) >= 0)
+        if pb.has_table:
+            ok = ok & (hand_min_z(pb, th_back, preshape) >= 0)
+    return c, ok
 
-    Returns:
-        particle indices (best first), the :class:`Evaluation` of all particles (clearance and
-        freedom are valid for the checked ones), and how many were checked.
+
+def free_in_order(
+    pb: Problem, theta: Tensor, preshape: Tensor, order: Tensor, limit: int | None, pregrasp: bool = True, chunk: int = 64
+) -> tuple[Tensor, Tensor, Tensor, int]:
+    """Test candidates in ``order`` a chunk at a time until ``limit`` free ones are found.
+
+    Returns the free ones in order (at most ``limit``; 0 or None: all), the clearance and freedom
+    of every candidate (nan/False where unchecked) and how many were checked.
     """
     J = theta.shape[0]
-    me, cd, loss = matching_metrics(pb, theta, w_com, w_ct)
     clear = torch.full((J,), float("nan"), dtype=theta.dtype, device=theta.device)
     free = torch.zeros(J, dtype=torch.bool, device=theta.device)
-    by_loss = torch.argsort(loss, stable=True)
-    z = hand_min_z(pb, theta) if pb.has_table else None
-    limit = J if not max_grasps else int(max_grasps)
+    limit = len(order) if not limit else int(limit)
     checked = 0
-    for s in range(0, J, chunk):
-        idx = by_loss[s : s + chunk]
-        c = clearance(pb, theta[idx], pb.preshape[idx])
-        ok = c >= 0
-        if z is not None:
-            c = torch.minimum(c, z[idx])
-            ok = ok & (z[idx] >= 0)
+    for s in range(0, len(order), chunk):
+        idx = order[s : s + chunk]
+        c, ok = grasp_free(pb, theta[idx], preshape[idx], pregrasp)
         clear[idx] = c
         free[idx] = ok
         checked += len(idx)
         if int(free.sum()) >= limit:
             break
-    order = by_loss[:checked][free[by_loss[:checked]]][:limit]
+    return order[:checked][free[order[:checked]]][:limit], clear, free, checked
+
+
+def rank_particles(
+    pb: Problem, theta: Tensor, w_com: float, w_ct: float, max_grasps: int | None, pregrasp: bool = True
+) -> tuple[Tensor, Evaluation, int]:
+    """Collision-free particles in increasing loss, at most ``max_grasps`` of them.
+
+    The exact test (:func:`grasp_free`) runs lazily in order of increasing loss until enough free
+    particles are found.
+
+    Returns:
+        particle indices (best first), the :class:`Evaluation` of all particles (clearance and
+        freedom are valid for the checked ones), and how many were checked.
+    """
+    me, cd, loss = matching_metrics(pb, theta, w_com, w_ct)
+    by_loss = torch.argsort(loss, stable=True)
+    order, clear, free, checked = free_in_order(pb, theta, pb.preshape, by_loss, max_grasps, pregrasp)
     return order, Evaluation(loss, me, cd, clear, free), checked
 
 

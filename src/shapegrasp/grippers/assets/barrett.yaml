@@ -9,7 +9,7 @@ inner_max_distance: 0.11
 surface_voxel: 0.008
 full_voxel: 0.008
 sdf_voxel: 0.003
-max_opening: 0.09
+max_opening: 0.076
 friction: 1.0
 couplings:
   - {joint: spread_2, follows: spread_1, ratio: 1.0}
@@ -23,7 +23,7 @@ actuation:
   force_limit: 2.0            # N·m
   damping: 0.0
 preshapes:
-  # Fingers 1 and 2 side by side against finger 3: a wide power wrap.
-  - {name: wrap, joints: {spread_1: 0.0, spread_2: 0.0, prox_1: 0.15, prox_2: 0.15, prox_3: 0.15, dist_1: 0.05, dist_2: 0.05, dist_3: 0.05}}
-  # Fingers spread by 60 degrees each: a tripod around rounder objects.
-  - {name: tripod, joints: {spread_1: 1.0472, spread_2: 1.0472, prox_1: 0.15, prox_2: 0.15, prox_3: 0.15, dist_1: 0.05, dist_2: 0.05, dist_3: 0.05}}
+  # Fingers 1 and 2 side by side against finger 3, all straight: the widest opening (7.6 cm).
+  - {name: wrap, joints: {spread_1: 0.0, spread_2: 0.0, prox_1: 0.0, prox_2: 0.0, prox_3: 0.0, dist_1: 0.0, dist_2: 0.0, dist_3: 0.0}}
+  # Fingers 1 and 2 spread by 60 degrees each: a tripod around rounder objects.
+  - {name: tripod, joints: {spread_1: 1.0472, spread_2: 1.0472, prox_1: 0.0, prox_2: 0.0, prox_3: 0.0, dist_1: 0.0, dist_2: 0.0, dist_3: 0.0}}

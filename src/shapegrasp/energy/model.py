@@ -1,0 +1,127 @@
+"""The energy-based grasp model (thesis §5.3.2, Figure 5.1).
+
+Two PointNet encoders — one for the object cloud, one for the gripper cloud — each five 1×1
+convolutions with batch norm and ReLU, a global max pool, then FC + LayerNorm + ReLU to a
+64-d feature. The features are concatenated and scored by an MLP of three FC layers (batch norm,
+ReLU) with a linear energy output. Low energy = good grasp.
+
+Two variants of how the grasp pose θ enters (SPEC: "Pitfalls"):
+
+* ``posed`` — the thesis's model: the gripper cloud is posed by θ in the object frame before it is
+  encoded, so every particle needs its own PointNet pass (about 176 k multiply-adds per point for
+  the 3→64→64→128→256→512 encoder).
+* ``pose`` — the object cloud is encoded once per plan and each preshape's gripper cloud once (in
+  its own TCP frame); the pose enters the MLP as features (TCP position relative to the CoM and
+  the rotation's first two columns). The energy of 300 particles and its gradient then cost a few
+  small matrix products per iteration, which is what keeps the hybrid planner inside its budget.
+
+Clouds are expressed relative to the object's centre-of-mass estimate, in metres, scaled by
+``1 / length_scale`` so that the network sees numbers of order one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import Tensor, nn
+
+from shapegrasp.geometry import quaternion as Q
+
+__all__ = ["EnergyModelConfig", "PointNetEncoder", "EnergyModel", "pose_features"]
+
+
+@dataclass(frozen=True)
+class EnergyModelConfig:
+    """Architecture of the energy model (defaults from §5.3.2)."""
+
+    variant: str = "pose"  # "pose" (encode once, pose into the MLP) or "posed" (thesis: encode the posed gripper cloud)
+    conv_widths: tuple[int, ...] = (64, 64, 128, 256, 512)  # the five 1x1 convolutions of each encoder
+    feature_dim: int = 64  # encoder output (FC + LayerNorm + ReLU)
+    mlp_widths: tuple[int, ...] = (256, 256, 128)  # three FC layers with batch norm and ReLU
+    object_points: int = 512  # points of the object cloud fed to the encoder
+    gripper_points: int = 128  # points of the gripper cloud fed to the encoder
+    length_scale: float = 0.1  # metres per network unit
+
+    def to_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @staticmethod
+    def from_dict(d: dict) -> "EnergyModelConfig":
+        fields = EnergyModelConfig.__dataclass_fields__
+        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in fields}
+        return EnergyModelConfig(**kw)
+
+
+class PointNetEncoder(nn.Module):
+    """Shared per-point MLP (1×1 convolutions) + max pool + FC/LayerNorm/ReLU. Permutation invariant."""
+
+    def __init__(self, widths: tuple[int, ...], out_dim: int, in_dim: int = 3):
+        super().__init__()
+        layers: list[nn.Module] = []
+        c = in_dim
+        for w in widths:
+            layers += [nn.Conv1d(c, w, 1), nn.BatchNorm1d(w), nn.ReLU(inplace=True)]
+            c = w
+        self.convs = nn.Sequential(*layers)
+        self.head = nn.Sequential(nn.Linear(c, out_dim), nn.LayerNorm(out_dim), nn.ReLU(inplace=True))
+
+    def forward(self, points: Tensor) -> Tensor:
+        """``points (B, N, 3)`` → features ``(B, out_dim)``."""
+        x = self.convs(points.transpose(1, 2))  # (B, C, N)
+        return self.head(x.max(dim=2).values)
+
+
+def pose_features(tcp_rel: Tensor, q: Tensor, length_scale: float) -> Tensor:
+    """``(…, 9)``: TCP position relative to the CoM (scaled) and the rotation's first two columns."""
+    R = Q.to_rotmat(q)
+    return torch.cat([tcp_rel / length_scale, R[..., :, 0], R[..., :, 1]], dim=-1)
+
+
+class EnergyModel(nn.Module):
+    """``E(object cloud, grasp)``; see the module docstring for the two variants."""
+
+    def __init__(self, config: EnergyModelConfig = EnergyModelConfig()):
+        super().__init__()
+        if config.variant not in ("pose", "posed"):
+            raise ValueError(f"unknown variant {config.variant!r}")
+        self.config = config
+        self.object_encoder = PointNetEncoder(config.conv_widths, config.feature_dim)
+        self.gripper_encoder = PointNetEncoder(config.conv_widths, config.feature_dim)
+        d_in = 2 * config.feature_dim + (9 if config.variant == "pose" else 0)
+        layers: list[nn.Module] = []
+        for w in config.mlp_widths:
+            layers += [nn.Linear(d_in, w), nn.BatchNorm1d(w), nn.ReLU(inplace=True)]
+            d_in = w
+        layers.append(nn.Linear(d_in, 1))
+        self.energy_head = nn.Sequential(*layers)
+
+    # -- pieces, so the planner can cache the expensive parts ---------------------------------
+    def encode_object(self, object_rel: Tensor) -> Tensor:
+        """``(B, N, 3)`` object points relative to the CoM (m) → ``(B, F)``."""
+        return self.object_encoder(object_rel / self.config.length_scale)
+
+    def encode_gripper(self, gripper_pts: Tensor) -> Tensor:
+        """``(B, M, 3)`` gripper points (m): in the TCP frame for ``pose``, posed relative to the CoM for ``posed``."""
+        return self.gripper_encoder(gripper_pts / self.config.length_scale)
+
+    def energy_from_features(self, f_obj: Tensor, f_grip: Tensor, pose_feat: Tensor | None = None) -> Tensor:
+        parts = [f_obj, f_grip] if pose_feat is None else [f_obj, f_grip, pose_feat]
+        return self.energy_head(torch.cat(parts, dim=-1)).squeeze(-1)
+
+    # -- the whole model ----------------------------------------------------------------------
+    def forward(self, object_rel: Tensor, gripper_tcp: Tensor, tcp_rel: Tensor, q: Tensor) -> Tensor:
+        """Energies ``(B,)``.
+
+        Args:
+            object_rel: ``(B, N, 3)`` object points relative to the CoM, m.
+            gripper_tcp: ``(B, M, 3)`` the preshape's gripper cloud in its TCP frame, m.
+            tcp_rel: ``(B, 3)`` TCP position relative to the CoM, m.
+            q: ``(B, 4)`` grasp rotation (wxyz) in the object frame.
+        """
+        f_obj = self.encode_object(object_rel)
+        if self.config.variant == "pose":
+            f_grip = self.encode_gripper(gripper_tcp)
+            return self.energy_from_features(f_obj, f_grip, pose_features(tcp_rel, q, self.config.length_scale))
+        posed = Q.rotate(q[:, None, :], gripper_tcp) + tcp_rel[:, None, :]
+        return self.energy_from_features(f_obj, self.encode_gripper(posed))

@@ -1,0 +1,352 @@
+"""Stein energy-based grasp: the hybrid planner (thesis chapter 5, Algorithm 5.1) and the
+energy-only planner.
+
+Particles are TCP-frame poses of one reference preshape (§5.5.1: "a single preshape"). Each
+iteration computes the SGD-ICP gradient ``ḡ`` (replaced by the SDF collision gradient where the
+hand collides) and the energy gradient ``∇θE`` of the learned model, and moves the particles by
+SVGD (eqs. 5.4-5.10) with Adam (lr 1e-2):
+
+    ∇log p = −γ(k) (w N ḡ + ∇θE),   w = 100 tanh(‖∇θE‖ / ‖ḡ‖)                        (5.9-5.10)
+    θ ← Adam(θ, −φ̂(θ))  then  θ ← θ − (1 − k/K) A ḡ                                   (5.11)
+
+with an RBF kernel of fixed bandwidth on the TCP position and the dot-product kernel with the
+median heuristic on rotation (5.8). At the end every particle takes the preshape with the lowest
+matching error that is collision-free (Algorithm 5.1 lines 10-12), and the particles are ranked by
+``norm(energy) + norm(matching error)`` (line 13), optionally plus the PartialError (5.12) and
+PointInGrasp (5.13) terms.
+
+``energy`` (energy only) drops every ICP term: SVGD on ``∇θE`` alone, collision avoidance kept,
+each particle takes its lowest-energy free preshape, ranking by energy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial import ConvexHull
+from torch import Tensor
+
+from shapegrasp.energy.checkpoint import load_checkpoint, pretrained_path
+from shapegrasp.energy.model import EnergyModel, pose_features
+from shapegrasp.energy.train import gripper_clouds
+from shapegrasp.errors import CheckpointError
+from shapegrasp.geometry import quaternion as Q
+from shapegrasp.planners import register_method
+from shapegrasp.planners.as_icp import anneal, svgd_direction
+from shapegrasp.planners.config import DEFAULTS, InitConfig, config_from_dict, config_to_dict
+from shapegrasp.planners.icp import History, evaluate, lift_off_table
+from shapegrasp.planners.matching import transform
+from shapegrasp.planners.problem import Problem, build_problem
+from shapegrasp.planners.result import PlanResult
+from shapegrasp.planners.select import Evaluation, grasp_free, to_grasps
+
+__all__ = ["HybridConfig", "plan_hybrid", "plan_energy", "EnergyField", "load_energy_model"]
+
+
+@dataclass(frozen=True)
+class HybridConfig:
+    """Stein energy-based grasp (Algorithm 5.1, §5.3.4)."""
+
+    model: str | None = None  # checkpoint folder; None: the model shipped for the gripper
+    iterations: int = 40  # K
+    lr: float = 0.01  # Adam learning rate (§5.3.4)
+    match_scale: float = 100.0  # the 100 of w = 100 tanh(|∇E| / |ḡ|) (eq. 5.9)
+    bandwidth_translation: float = 0.0025  # RBF bandwidth h on the TCP position, m² (fixed, §5.3.4)
+    bandwidth_rotation: float | None = None  # None: median heuristic (eq. 5.8)
+    anneal_cycles: int = 5  # γ(k) of eq. 4.6
+    anneal_power: float = 2.0
+    regularize: bool = True  # the decaying ICP term (1 − k/K) ḡ of eq. 5.11
+    reference_preshape: int = 0  # preshape used while optimising (index)
+    w_com: float = 1.0  # ICP loss weights (eq. 4.2)
+    w_ct: float = 1.0
+    batch_fraction: float = 2.0 / 3.0  # mini-batch ramp, as AS-ICP
+    select_energy: float = 1.0  # weight of norm(energy) in the final choice
+    select_matching: float = 1.0  # weight of norm(matching error); 0 for energy only
+    partial_error: float = 0.0  # weight of PartialError (eq. 5.12)
+    point_in_grasp: float = 0.0  # weight of PointInGrasp (eq. 5.13)
+    table_clearance: float = 0.005
+    table_step: float = 0.001
+    collision_points: int = 256
+    collision_margin: float = 0.0
+    standoff: float = 0.003
+    max_inner_points: int = 128
+    max_grasps: int = 50
+    energy_only: bool = False  # the "energy" method: no ICP terms at all
+    init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=100, top_down=6))
+
+
+DEFAULTS["hybrid"] = HybridConfig
+DEFAULTS["energy"] = HybridConfig
+
+
+_MODELS: dict[tuple[str, str], tuple[EnergyModel, dict, float]] = {}
+
+
+def load_energy_model(path: str | None, gripper: str, device: torch.device) -> tuple[EnergyModel, dict, float]:
+    """The energy model (memoised per folder and device) and the seconds its loading took."""
+    folder = Path(path) if path else pretrained_path(gripper)
+    if not path and not folder.is_dir():
+        raise CheckpointError(
+            f"no pretrained energy model ships for gripper {gripper!r}; train one with `shapegrasp train` "
+            "and pass it with --config (model: PATH)"
+        )
+    key = (str(folder.resolve()), str(device))
+    if key not in _MODELS:
+        t = time.perf_counter()
+        model, cfg = load_checkpoint(folder, device=device, gripper=gripper)
+        _MODELS[key] = (model, cfg, time.perf_counter() - t)
+        return _MODELS[key]
+    model, cfg, _ = _MODELS[key]
+    if cfg.get("gripper") != gripper:
+        raise CheckpointError(f"model {folder} was trained for gripper {cfg.get('gripper')!r}, not {gripper!r}")
+    return model, cfg, 0.0
+
+
+class EnergyField:
+    """The model's energy and its pose gradient for the particles of one plan.
+
+    The object cloud is encoded once per plan and every preshape's gripper cloud once (the
+    ``pose`` variant), so an iteration costs one small MLP pass and its backward. The ``posed``
+    variant re-encodes the posed gripper cloud of every particle at every call.
+    """
+
+    def __init__(self, model: EnergyModel, pb: Problem, seed: int):
+        self.model = model
+        self.pb = pb
+        cfg = model.config
+        dev, dt = pb.device, next(model.parameters()).dtype
+        self.dtype = dt
+        rng = np.random.default_rng(seed)
+        R = pb.object_points.detach().cpu().numpy()
+        pick = rng.choice(len(R), cfg.object_points, replace=len(R) < cfg.object_points)
+        obj = torch.as_tensor(R[pick], dtype=dt, device=dev) - pb.com.to(dt)
+        self.grip = torch.as_tensor(gripper_clouds(pb.gripper, cfg.gripper_points), dtype=dt, device=dev)  # (P, M, 3)
+        with torch.no_grad():
+            self.f_obj = model.encode_object(obj[None])  # (1, F)
+            self.f_grip = model.encode_gripper(self.grip) if cfg.variant == "pose" else None  # (P, F)
+
+    def energy(self, theta: Tensor, preshape: Tensor) -> Tensor:
+        cfg = self.model.config
+        th = theta.to(self.dtype)
+        tcp_rel = th[:, :3] - self.pb.com.to(self.dtype)
+        q = th[:, 3:]
+        f_obj = self.f_obj.expand(len(th), -1)
+        if cfg.variant == "pose":
+            return self.model.energy_from_features(f_obj, self.f_grip[preshape], pose_features(tcp_rel, q, cfg.length_scale))
+        posed = Q.rotate(q[:, None, :], self.grip[preshape]) + tcp_rel[:, None, :]
+        return self.model.energy_from_features(f_obj, self.model.encode_gripper(posed))
+
+    def energy_and_grad(self, theta: Tensor, preshape: Tensor) -> tuple[Tensor, Tensor]:
+        """``E (J,)`` and ``∂E/∂θ (J, 7)``."""
+        with torch.enable_grad():
+            th = theta.detach().to(self.dtype).requires_grad_(True)
+            e = self.energy(th, preshape)
+            (g,) = torch.autograd.grad(e.sum(), th)
+        return e.detach().to(theta.dtype), g.to(theta.dtype)
+
+
+def _norm01(x: Tensor) -> Tensor:
+    lo, hi = x.min(), x.max()
+    return (x - lo) / (hi - lo).clamp_min(1e-12)
+
+
+def _inner_hulls(pb: Problem) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per preshape, the half-spaces of the convex hull of S (TCP frame): the closing region B."""
+    out = []
+    for p in range(pb.P):
+        pts = pb.S_true_tcp[p][pb.S_w[p] > 0].detach().cpu().numpy().astype(np.float64)
+        h = ConvexHull(pts)
+        out.append((h.equations[:, :3], h.equations[:, 3]))
+    return out
+
+
+def _points_in_grasp(pb: Problem, theta: Tensor, preshape: Tensor, hulls) -> Tensor:
+    """Number of object points inside each particle's closing region (eq. 5.13's Σ 1[p ∈ B])."""
+    R = Q.to_rotmat(theta[:, 3:])
+    local = (pb.object_points[None] - theta[:, None, :3]) @ R  # (J, N, 3) in the TCP frame
+    counts = torch.zeros(len(theta), dtype=theta.dtype, device=theta.device)
+    for p in range(pb.P):
+        sel = (preshape == p).nonzero().squeeze(-1)
+        if sel.numel() == 0:
+            continue
+        A = torch.as_tensor(hulls[p][0], dtype=theta.dtype, device=theta.device)
+        b = torch.as_tensor(hulls[p][1], dtype=theta.dtype, device=theta.device)
+        inside = ((local[sel] @ A.T + b) <= 0).all(-1)  # (s, N)
+        counts[sel] = inside.sum(-1).to(theta.dtype)
+    return counts
+
+
+def _choose_preshapes(pb: Problem, theta: Tensor, key: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """For each particle, the preshape with the lowest ``key (J, P)`` that is collision-free.
+
+    Returns the chosen preshape (J,), its clearance (J,), and whether any preshape was free (J,).
+    """
+    J, P = key.shape
+    order = torch.argsort(key, dim=1, stable=True)  # (J, P)
+    chosen = torch.zeros(J, dtype=torch.long, device=theta.device)
+    clear = torch.full((J,), float("nan"), dtype=theta.dtype, device=theta.device)
+    done = torch.zeros(J, dtype=torch.bool, device=theta.device)
+    for rank in range(P):
+        todo = (~done).nonzero().squeeze(-1)
+        if todo.numel() == 0:
+            break
+        pre = order[todo, rank]
+        c, ok = grasp_free(pb, theta[todo], pre)
+        hit = todo[ok]
+        chosen[hit] = pre[ok]
+        clear[hit] = c[ok]
+        done[hit] = True
+    return chosen, clear, done
+
+
+def _matching_all_preshapes(pb: Problem, theta: Tensor) -> Tensor:
+    """Mean squared distance of every preshape's true S to R, for every particle: ``(J, P)``."""
+    J, P = len(theta), pb.P
+    S = pb.S_true_tcp  # (P, Ns, 3)
+    Sw = transform(theta.repeat_interleave(P, 0), S.repeat(J, 1, 1))  # (J*P, Ns, 3)
+    r = pb.field.nearest(Sw)
+    w = pb.S_w.repeat(J, 1)
+    d2 = ((Sw - r) ** 2).sum(-1)
+    return ((d2 * w).sum(1) / w.sum(1)).view(J, P)
+
+
+def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed: int, method: str) -> PlanResult:
+    t0 = time.perf_counter()
+    model, model_cfg, load_s = load_energy_model(cfg.model, gripper.name, device)
+    t_load = time.perf_counter()
+    pb = build_problem(planning_input, gripper, cfg.init, cfg.collision_points, device, seed, standoff=cfg.standoff, max_inner=cfg.max_inner_points)
+    if not 0 <= cfg.reference_preshape < pb.P:
+        raise CheckpointError(f"reference_preshape {cfg.reference_preshape} is not a preshape of {gripper.name}")
+    n = pb.n
+    ref = torch.full((n,), cfg.reference_preshape, dtype=torch.long, device=device)
+    pb = dataclasses.replace(pb, P=pb.P, preshape=ref, theta0=pb.theta0[:n].clone())
+    ef = EnergyField(model, pb, seed)
+    t1 = time.perf_counter()
+
+    theta = pb.theta0.clone()
+    q0 = theta[:, 3:].clone()
+    opt_theta = theta.clone().requires_grad_(True)
+    adam = torch.optim.Adam([opt_theta], lr=cfg.lr)
+    K = cfg.iterations
+    ramp = max(cfg.batch_fraction * K, 1.0)
+    A = pb.precond[cfg.reference_preshape]
+    hist = History()
+    t_energy = t_icp = 0.0
+    energy_only = cfg.energy_only
+    for k in range(K):
+        s = time.perf_counter()
+        step = evaluate(pb, theta, min(k + 1, ramp) / ramp, cfg.w_com, cfg.w_ct, cfg.collision_margin)
+        t_icp += time.perf_counter() - s
+        s = time.perf_counter()
+        E, gE = ef.energy_and_grad(theta, ref)
+        t_energy += time.perf_counter() - s
+        g = step.grad.clone()
+        g[:, 3:] = g[:, 3:] * A  # the preconditioned ICP step, as in SGD-ICP
+        gamma = anneal(k, K, cfg.anneal_cycles, cfg.anneal_power)
+        if energy_only:
+            # collision avoidance still applies: colliding particles follow the collision gradient
+            drive = -torch.where(step.colliding[:, None], g * n, gE)
+        else:
+            w = cfg.match_scale * torch.tanh(gE.norm(dim=-1) / g.norm(dim=-1).clamp_min(1e-12))
+            drive = -(w[:, None] * n * g + gE)
+        t, q = theta[None, :, :3], theta[None, :, 3:]
+        dq = drive[None, :, 3:] - (drive[None, :, 3:] * q).sum(-1, keepdim=True) * q
+        phi_t, phi_q = svgd_direction(t, q, drive[None, :, :3], dq, gamma, cfg.bandwidth_translation, cfg.bandwidth_rotation)
+        phi = torch.cat([phi_t[0], phi_q[0]], dim=-1)
+        with torch.no_grad():
+            opt_theta.copy_(theta)
+        opt_theta.grad = -phi
+        adam.step()
+        new = opt_theta.detach().clone()
+        if cfg.regularize and not energy_only:
+            new = new - (1.0 - k / K) * g
+        new = torch.cat([new[:, :3], Q.normalize(new[:, 3:])], dim=-1)
+        theta = lift_off_table(pb, new, step.min_z, cfg.table_clearance, cfg.table_step)
+        hist.loss.append(float(E.mean()))
+        hist.colliding.append(int(step.colliding.sum()))
+    t2 = time.perf_counter()
+
+    # final choice (Algorithm 5.1 lines 10-13)
+    P = pb.P
+    J = len(theta)
+    me_all = _matching_all_preshapes(pb, theta)  # (J, P)
+    if energy_only:
+        with torch.no_grad():
+            e_all = torch.stack([ef.energy(theta, torch.full((J,), p, dtype=torch.long, device=device)) for p in range(P)], 1).to(theta.dtype)
+        chosen, clear, free = _choose_preshapes(pb, theta, e_all)
+    else:
+        chosen, clear, free = _choose_preshapes(pb, theta, me_all)
+    with torch.no_grad():
+        energy = ef.energy(theta, chosen).to(theta.dtype)
+    me = me_all.gather(1, chosen[:, None]).squeeze(1)
+    com_distance = (theta[:, :3] - pb.com).norm(dim=-1)
+    idx = free.nonzero().squeeze(-1)
+    score = torch.full((J,), float("-inf"), dtype=theta.dtype, device=device)
+    if idx.numel():
+        cost = cfg.select_energy * _norm01(energy[idx])
+        if not energy_only:
+            cost = cost + cfg.select_matching * _norm01(me[idx])
+        if cfg.partial_error:
+            approach = Q.rotate(theta[idx, 3:], torch.tensor([0.0, 0.0, 1.0], dtype=theta.dtype, device=device).expand(len(idx), 3))
+            # eq. 5.12 in a z-up frame: horizontal approaches (|a_z| small) are penalised
+            cost = cost + cfg.partial_error * torch.sigmoid(10.0 * (0.5 - approach[:, 2].abs()))
+        if cfg.point_in_grasp:
+            counts = _points_in_grasp(pb, theta[idx], chosen[idx], _inner_hulls(pb))
+            cost = cost + cfg.point_in_grasp * torch.exp(-counts / 10.0)
+        score[idx] = -cost
+    order = idx[torch.argsort(-score[idx], stable=True)]
+    if cfg.max_grasps:
+        order = order[: cfg.max_grasps]
+    ev = Evaluation(loss=-score, matching_error=me, com_distance=com_distance, clearance=clear, free=free)
+    grasps = to_grasps(pb, theta, order, ev, score, planning_input.T_cloud_plan, energy=energy, preshape=chosen)
+    t3 = time.perf_counter()
+    return PlanResult(
+        method=method,
+        gripper=gripper.name,
+        grasps=grasps,
+        timing={
+            "model_load": load_s,
+            "setup": t1 - t_load,
+            "energy_gradient": t_energy,
+            "icp": t_icp,
+            "optimise": t2 - t1,
+            "select": t3 - t2,
+            "total": t3 - t0,
+        },
+        config=config_to_dict(cfg),
+        stats={
+            "particles": J,
+            "preshapes": P,
+            "collision_free": int(free.sum()),
+            "returned": len(grasps),
+            "model": str(Path(cfg.model) if cfg.model else pretrained_path(gripper.name)),
+            "model_variant": model.config.variant,
+            "object_points": int(pb.object_points.shape[0]),
+            "scene_points": int(pb.scene_points.shape[0]),
+            "input_points": int(getattr(planning_input, "n_input", 0)),
+            "voxel": float(getattr(planning_input, "voxel", 0.0)),
+            "device": str(device),
+            "energy_history": hist.loss,
+            "colliding_history": hist.colliding,
+            "trained_on": model_cfg.get("training", {}).get("data", {}),
+        },
+        frame={"T_cloud_plan": [float(v) for v in planning_input.T_cloud_plan], "has_table": bool(planning_input.has_table)},
+    )
+
+
+def plan_hybrid(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed: int) -> PlanResult:
+    return _run(planning_input, gripper, cfg, device, seed, "hybrid")
+
+
+def plan_energy(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed: int) -> PlanResult:
+    cfg = dataclasses.replace(cfg, energy_only=True, select_matching=0.0)
+    return _run(planning_input, gripper, cfg, device, seed, "energy")
+
+
+register_method("hybrid", plan_hybrid, lambda d: config_from_dict("hybrid", d))
+register_method("energy", plan_energy, lambda d: config_from_dict("energy", d))
