@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "shapegrasp.cli.gripper_cmd",
     "shapegrasp.cli.cloud_cmd",
     "shapegrasp.cli.plan_cmd",
+    "shapegrasp.cli.sim_cmd",
 )
 
 

@@ -23,6 +23,7 @@ __all__ = ["ROOT", "PREFIX", "hand_spec", "hand_model", "GeomPart", "preshape_pa
 
 ROOT = "gripper"  # name of the flange body in every hand spec
 PREFIX = "hand/"  # prefix of every name attached from the source model (joints, geoms, bodies, meshes)
+COUPLING_TIMECONST = 0.008  # s, solref time constant of the finger couplings (joint equalities)
 
 
 def _load_source_spec(path: Path) -> mujoco.MjSpec:
@@ -101,6 +102,11 @@ def hand_spec(desc: GripperDescription, actuators: bool = True) -> mujoco.MjSpec
         eq.type = mujoco.mjtEq.mjEQ_JOINT
         eq.name1, eq.name2 = PREFIX + c.joint, PREFIX + c.follows
         eq.data[:5] = [c.offset, c.ratio, 0.0, 0.0, 0.0]
+    # Stiff couplings: MuJoCo's default 20 ms time constant lets a mimic finger drift millimetres
+    # under grasp load (measured in docs/SIMULATION.md); 8 ms keeps it under 1 mm.
+    for eq in spec.equalities:
+        if eq.type == mujoco.mjtEq.mjEQ_JOINT:
+            eq.solref = [COUPLING_TIMECONST, 1.0]
     for pj in desc.preshapes:
         for jn in pj.joints:
             if jn not in joint_names:

@@ -16,7 +16,7 @@ max_opening: 0.08
 friction: 1.0
 actuation:
   joints: [panda_finger_joint1]
-  closed: {panda_finger_joint1: 0.0}
+  closed: {panda_finger_joint1: -0.03}   # past the 0 limit: a nearly constant 40-60 N squeeze at any width
   kp: 1000.0                  # N/m
   force_limit: 70.0           # N, the hand's continuous grasp force
   damping: 5.0

@@ -1,0 +1,208 @@
+"""``shapegrasp objects``, ``shapegrasp execute`` and ``shapegrasp eval``: the object library and the
+MuJoCo grasp harness on the command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from shapegrasp.cli.common import add_device, resolve_device
+from shapegrasp.errors import ConfigError, InputFileError
+
+
+def _float_list(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not vals:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return vals
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("objects", help="list the object library (name, split, parts, size, mass)")
+    p.add_argument("--split", choices=("train", "val", "test"), help="only this split (default: all)")
+    p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+    p.set_defaults(func=cmd_objects)
+
+    e = sub.add_parser("execute", help="execute grasps from a grasp file in the MuJoCo harness")
+    e.add_argument("--grasps", required=True, help="grasp file (JSON written by a planner or by eval --save-plans)")
+    e.add_argument("--object", help="object name or mesh/URDF path (default: the one recorded in the grasp file)")
+    e.add_argument("--gripper", help="gripper name or description (default: the grasp file's)")
+    e.add_argument("--yaw", type=float, help="object orientation about z, deg (default: recorded, else 0)")
+    g = e.add_mutually_exclusive_group()
+    g.add_argument("--index", type=int, default=None, help="execute the grasp with this rank (default 0)")
+    g.add_argument("--all", action="store_true", help="execute every grasp in the file")
+    e.add_argument("--scale", type=float, help="object scale (default: recorded, else the fit-to-gripper rule)")
+    e.add_argument("--rescale", action=argparse.BooleanOptionalAction, default=True, help="fit the object to the gripper when no scale is given (default: on)")
+    e.add_argument("--trajectory", help="save the hand/object poses and finger joints over time (npz)")
+    e.add_argument("--out", help="result JSON (default: <grasps>_execute.json)")
+    e.set_defaults(func=cmd_execute)
+
+    v = sub.add_parser("eval", help="top-1 grasp evaluation in simulation (thesis Table 5.1)")
+    v.add_argument("--gripper", default="franka", help="gripper name or description file (default franka)")
+    v.add_argument("--objects", default="test", help="split (train, val, test) or comma-separated names/paths (default test)")
+    v.add_argument("--method", default="as-icp", help="planner method; sim-topdown is the harness's own heuristic (default as-icp)")
+    v.add_argument("--view", choices=("full", "partial"), default="partial", help="cloud given to the planner (default partial)")
+    v.add_argument("--trials", type=int, default=10, help="trials per group = object x yaw x elevation (default 10)")
+    v.add_argument("--yaws", type=_float_list, default=(0.0, 90.0, 180.0, 270.0), help="object yaws, deg (default 0,90,180,270)")
+    v.add_argument("--elevations", type=_float_list, default=(20.0, 50.0), help="camera elevations, deg (default 20,50)")
+    v.add_argument("--out", required=True, help="output directory (resumed when it holds the same run)")
+    v.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    v.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    v.add_argument("--rescale", action=argparse.BooleanOptionalAction, default=True, help="scale objects to fit the gripper (default: on)")
+    v.add_argument("--max-trials", type=int, default=None, help="stop after this many new trials (a rerun continues)")
+    v.add_argument("--save-views", action="store_true", help="also save each trial's cloud (views/*.npz)")
+    v.add_argument("--save-plans", action="store_true", help="also save each trial's grasps (plans/*.json, for execute)")
+    v.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_device(v)
+    v.set_defaults(func=cmd_eval)
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def cmd_objects(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from shapegrasp.data.objects import list_objects, load_object, object_split
+    from shapegrasp.errors import ObjectError
+
+    names = list_objects(args.split)
+    rows = []
+    for n in tqdm(names, desc="objects", unit="obj", file=sys.stderr, disable=len(names) < 50 or not sys.stderr.isatty()):
+        try:
+            rows.append(load_object(n).summary())
+        except ObjectError as e:  # a broken library file is listed, not fatal
+            rows.append({"name": n, "split": object_split(n), "error": str(e)})
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print(f"{'name':<18} {'split':<5} {'parts':>5}  {'size x y z (cm)':<20} {'narrow (cm)':>11} {'mass (kg)':>9}")
+    for r in rows:
+        if "error" in r:
+            print(f"{r['name']:<18} {r['split']:<5} BROKEN: {r['error']}")
+            continue
+        size = " ".join(f"{v * 100:5.1f}" for v in r["size_m"])
+        print(f"{r['name']:<18} {r['split']:<5} {r['parts']:>5}  {size:<20} {r['min_width_m'] * 100:>11.1f} {r['mass_kg']:>9.3f}")
+    print(f"{len(rows)} objects")
+    return 0
+
+
+def cmd_execute(args: argparse.Namespace) -> int:
+    from shapegrasp.data.objects import fit_scale, load_object
+    from shapegrasp.grippers import load_gripper
+    from shapegrasp.planners.result import PlanResult
+    from shapegrasp.sim.scene import Scene
+    from shapegrasp.sim.trial import PHASES, run_trial
+
+    plan = PlanResult.load(args.grasps)
+    recorded = plan.frame.get("harness", {}) if isinstance(plan.frame, dict) else {}
+    obj_name = args.object or recorded.get("object")
+    if not obj_name:
+        raise ConfigError("no object: give --object (the grasp file records none)")
+    gripper_name = args.gripper or recorded.get("gripper") or plan.gripper
+    if not gripper_name:
+        raise ConfigError("no gripper: give --gripper (the grasp file names none)")
+    gripper = load_gripper(gripper_name)
+    yaw = args.yaw if args.yaw is not None else float(recorded.get("yaw", 0.0))
+    obj = load_object(obj_name)
+    fit, fits = fit_scale(obj, gripper.max_opening)
+    if args.scale is not None:
+        scale = args.scale
+    elif "scale" in recorded and args.object in (None, recorded.get("object")):
+        scale = float(recorded["scale"])
+    else:
+        scale = fit if args.rescale else 1.0
+    obj = obj.rescaled(scale)
+    if not plan.grasps:
+        raise InputFileError(f"{args.grasps} holds no grasps")
+    if args.all:
+        indices = list(range(len(plan.grasps)))
+    else:
+        k = 0 if args.index is None else args.index
+        if not 0 <= k < len(plan.grasps):
+            raise ConfigError(f"--index {k} out of range: the file holds {len(plan.grasps)} grasps")
+        indices = [k]
+    scene = Scene(obj, gripper)
+    results = []
+    traj: dict[str, np.ndarray] = {}
+    for k in indices:
+        gr = plan.grasps[k]
+        r = run_trial(scene, gr.pose, gr.joints, yaw, record=bool(args.trajectory))
+        outcome = "success" if r.success else f"FAIL: {r.failure} ({r.detail})"
+        print(f"grasp {k:>3} [{gr.preshape}]: {outcome}  lifted={r.lifted} held={r.held} shaken={r.survived_shake}  {r.wall_time:.2f} s")
+        d = r.to_dict()
+        d["index"] = k
+        d["preshape"] = gr.preshape
+        results.append(d)
+        if r.trajectory is not None:
+            for key, arr in r.trajectory.items():
+                traj[f"{key}" if len(indices) == 1 else f"g{k}/{key}"] = arr
+    out = Path(args.out) if args.out else Path(args.grasps).with_name(Path(args.grasps).stem + "_execute.json")
+    doc = {
+        "grasps": str(args.grasps),
+        "object": obj_name,
+        "gripper": gripper.name,
+        "yaw_deg": yaw,
+        "scale": scale,
+        "fits_unscaled": fits,
+        "mass_kg": obj.mass,
+        "sim_config": scene.config.to_dict(),
+        "results": results,
+        "successes": sum(1 for r in results if r["success"]),
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=2))
+    print(f"{doc['successes']}/{len(results)} held; wrote {out}")
+    if args.trajectory:
+        tp = Path(args.trajectory)
+        tp.parent.mkdir(parents=True, exist_ok=True)
+        traj["finger_joints"] = np.array(scene.finger_joint_names)
+        traj["phases"] = np.array(PHASES)
+        np.savez_compressed(tp, **traj)
+        print(f"wrote {tp}")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from shapegrasp.sim.eval import EvalConfig, run_eval
+
+    resolve_device(args.device)
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError("--workers must be >= 1")
+    cfg = EvalConfig(
+        gripper=args.gripper,
+        objects=args.objects,
+        method=args.method,
+        view=args.view,
+        trials=args.trials,
+        yaws=tuple(args.yaws),
+        elevations=tuple(args.elevations),
+        seed=args.seed,
+        rescale=args.rescale,
+        device=args.device,
+    )
+    s = run_eval(
+        cfg,
+        args.out,
+        workers=args.workers,
+        progress=not args.no_progress,
+        max_new_trials=args.max_trials,
+        save_views=args.save_views,
+        save_plans=args.save_plans,
+    )
+    t = s["table_5_1"]
+    print(f"{s['successes']}/{s['trials']} trials succeeded ({s['success_rate']:.3f}); lifted {s['lifted_rate']:.3f}")
+    print(
+        f"groups {t['groups']}: mean {t['mean']:.3f} std {t['std']:.3f}  "
+        f">=0.1 {t['>=0.1']:.3f}  >=0.5 {t['>=0.5']:.3f}  >=0.9 {t['>=0.9']:.3f}"
+    )
+    print("failures: " + ", ".join(f"{k} {v}" for k, v in sorted(s["failures"].items(), key=lambda kv: -kv[1])))
+    print(f"wrote {Path(args.out) / 'summary.md'}")
+    return 0

@@ -1,0 +1,516 @@
+"""Top-1 grasp evaluation over an object set (thesis §5.5.1, Table 5.1).
+
+For every object, yaw orientation (default 0/90/180/270°) and camera elevation (partial views),
+``trials`` trials are run — the thesis executed ten per view, 5 360 grasps over 67 objects ×
+4 orientations × 2 elevations. A trial renders a fresh seeded view of the settled object (camera
+elevation, azimuth and distance jittered around the group's nominal values, depth noise), calls
+the planner on it, and executes the top-ranked grasp with :func:`shapegrasp.sim.trial.run_trial`.
+
+The planner is a plain callable ``planner(points, viewpoint, gripper, seed) -> PlanResult | list[Grasp]``
+(points ``(N, 3)`` in the harness frame, z up with the table at z = 0; viewpoint ``(3,)``), so
+tests can inject a simple deterministic one; :class:`LibraryPlanner` wires the library's planners
+(``shapegrasp.planners.plan`` on ``shapegrasp.io.prepare.prepare(points, table="z0",
+viewpoint=...)``) and :class:`shapegrasp.sim.baseline.TopDownPlanner` is the harness's own heuristic
+(method ``sim-topdown``). For worker processes the planner must be picklable (a module-level
+function or a frozen dataclass instance).
+
+Output directory:
+
+* ``run.json`` — the configuration and object list; a rerun with different settings is refused;
+* ``trials.jsonl`` — one JSON line per finished trial, appended and flushed as trials finish. A
+  rerun with the same arguments resumes: finished trials are kept and not repeated; a run killed
+  mid-write leaves at most a trailing partial line, which is dropped;
+* ``summary.json``, ``summary.md``, ``success_by_object.png`` — see :mod:`shapegrasp.sim.metrics`.
+
+Work runs in parallel over local processes (forkserver/spawn start; each worker builds the scene of
+an object once and reuses it for all that object's trials it gets).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import os
+import time
+import zlib
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from shapegrasp.data.objects import fit_scale, load_object, object_split, resolve_objects
+from shapegrasp.errors import ConfigError, ShapegraspError
+from shapegrasp.sim.camera import CameraConfig, full_cloud, render_depth
+from shapegrasp.sim.metrics import write_summary
+from shapegrasp.sim.scene import Scene, SimConfig
+from shapegrasp.sim.trial import TrialConfig, run_trial
+
+__all__ = [
+    "EvalConfig",
+    "TrialSpec",
+    "LibraryPlanner",
+    "make_planner",
+    "trial_specs",
+    "run_eval",
+    "read_records",
+    "prepare_object",
+    "Planner",
+]
+
+Planner = Callable[[np.ndarray, np.ndarray, Any, int], Any]
+RUN_VERSION = 1
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """One evaluation run (everything that decides its results; workers and paths are not here)."""
+
+    gripper: str = "franka"  # built-in name or description file
+    objects: str = "test"  # split name or comma-separated names/paths
+    method: str = "as-icp"  # planner method name (recorded; "sim-topdown" = harness heuristic)
+    view: str = "partial"  # "partial" (ray-cast depth view) | "full" (whole surface)
+    trials: int = 10  # trials per group (object × yaw × elevation)
+    yaws: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0)  # deg, object orientations about z
+    elevations: tuple[float, ...] = (20.0, 50.0)  # deg, nominal camera elevations (partial view)
+    elevation_jitter: float = 5.0  # deg, uniform ± around the nominal elevation per trial
+    azimuth_jitter: float = 15.0  # deg, uniform ± around the camera azimuth per trial
+    distance_jitter: float = 0.05  # m, uniform ± around the camera distance per trial
+    full_points: int = 2048  # points of a full view
+    seed: int = 0  # root seed of every random choice
+    rescale: bool = True  # scale objects that do not fit the gripper
+    fit_fraction: float = 0.8  # rescaled narrowest horizontal width = this × gripper max opening
+    device: str = "cpu"  # planner device (not part of the run identity)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    trial: TrialConfig = field(default_factory=TrialConfig)
+
+    def __post_init__(self) -> None:
+        if self.view not in ("partial", "full"):
+            raise ConfigError(f"view must be 'partial' or 'full', got {self.view!r}")
+        if self.trials < 1:
+            raise ConfigError(f"trials must be >= 1, got {self.trials}")
+        if not self.yaws:
+            raise ConfigError("at least one yaw orientation is needed")
+        if self.view == "partial" and not self.elevations:
+            raise ConfigError("at least one camera elevation is needed for partial views")
+
+    @property
+    def group_elevations(self) -> tuple[float | None, ...]:
+        return tuple(self.elevations) if self.view == "partial" else (None,)
+
+    def identity(self) -> dict[str, Any]:
+        """The settings that define the run's results (compared on resume)."""
+        d = asdict(self)
+        d.pop("device")
+        d["yaws"] = [float(v) for v in self.yaws]
+        d["elevations"] = [float(v) for v in self.elevations]
+        return json.loads(json.dumps(d))
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    object: str
+    yaw: float  # deg
+    elevation_index: int | None  # index into EvalConfig.elevations (None: full view)
+    trial: int  # index within the group
+
+    @property
+    def key(self) -> str:
+        e = "-" if self.elevation_index is None else str(self.elevation_index)
+        return f"{self.object}|yaw={self.yaw:g}|elev={e}|t={self.trial}"
+
+
+def trial_specs(config: EvalConfig, objects: Sequence[str]) -> list[TrialSpec]:
+    """Every trial of the run, ordered by object (so a worker keeps its scene)."""
+    out = []
+    elev = [None] if config.view == "full" else list(range(len(config.elevations)))
+    for o in objects:
+        for yaw in config.yaws:
+            for e in elev:
+                for t in range(config.trials):
+                    out.append(TrialSpec(o, float(yaw), e, t))
+    return out
+
+
+def _seed_sequence(config: EvalConfig, spec: TrialSpec) -> np.random.SeedSequence:
+    e = -1 if spec.elevation_index is None else spec.elevation_index
+    return np.random.SeedSequence(
+        entropy=int(config.seed) & 0xFFFFFFFF,
+        spawn_key=(zlib.crc32(spec.object.encode()), int(round(spec.yaw * 1000)) % (1 << 32), e + 1, spec.trial),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# planners
+
+
+@dataclass(frozen=True)
+class LibraryPlanner:
+    """The library's planners behind the harness planner signature."""
+
+    method: str  # planner method name for shapegrasp.planners.plan
+    device: str = "cpu"  # torch device
+
+    def __call__(self, points: np.ndarray, viewpoint: np.ndarray, gripper, seed: int):
+        from shapegrasp.io.prepare import prepare  # lazily: written alongside the harness
+        from shapegrasp.planners import plan
+
+        planning_input = prepare(points, table="z0", viewpoint=viewpoint)
+        return plan(planning_input, gripper, method=self.method, seed=seed, device=self.device)
+
+
+def make_planner(method: str, device: str = "cpu") -> Planner:
+    """The planner for a method name (``sim-topdown`` is the harness's own heuristic)."""
+    if method == "sim-topdown":
+        from shapegrasp.sim.baseline import TopDownPlanner
+
+        return TopDownPlanner()
+    return LibraryPlanner(method=method, device=device)
+
+
+def _grasps_of(result) -> list:
+    if result is None:
+        return []
+    if hasattr(result, "grasps"):
+        return list(result.grasps)
+    return list(result)
+
+
+# ---------------------------------------------------------------------------------------------
+# one trial
+
+
+def prepare_object(name: str, gripper, rescale: bool = True, fit_fraction: float = 0.8):
+    """Load an object and rescale it to fit the gripper; returns ``(object, scale, fits_unscaled)``."""
+    obj = load_object(name)
+    scale, fits = fit_scale(obj, gripper.max_opening, fit_fraction)
+    if not rescale:
+        scale = 1.0
+    return obj.rescaled(scale), scale, fits
+
+
+class _Worker:
+    """Per-process state: the gripper, the planner and the scene of the current object."""
+
+    def __init__(self, config: EvalConfig, planner: Planner, save_views: Path | None, save_plans: Path | None):
+        from shapegrasp.grippers import load_gripper
+
+        self.config = config
+        self.planner = planner
+        self.gripper = load_gripper(config.gripper)
+        self.save_views = save_views
+        self.save_plans = save_plans
+        self._scene_name: str | None = None
+        self._scene: Scene | None = None
+        self._scene_info: dict = {}
+
+    def scene(self, name: str) -> tuple[Scene, dict]:
+        if name != self._scene_name:
+            obj, scale, fits = prepare_object(name, self.gripper, self.config.rescale, self.config.fit_fraction)
+            self._scene = Scene(obj, self.gripper, self.config.sim)
+            self._scene_name = name
+            self._scene_info = {"scale": scale, "fits_unscaled": fits, "mass": obj.mass, "split": object_split(name)}
+        assert self._scene is not None
+        return self._scene, self._scene_info
+
+    def run(self, spec: TrialSpec) -> dict[str, Any]:
+        cfg = self.config
+        t_start = time.perf_counter()
+        rec: dict[str, Any] = {"key": spec.key, "object": spec.object, "yaw": spec.yaw, "elevation_index": spec.elevation_index, "trial": spec.trial}
+        try:
+            scene, info = self.scene(spec.object)
+        except ShapegraspError as e:
+            rec.update(success=False, lifted=False, held=False, survived_shake=False, failure="object error", detail=str(e))
+            return rec
+        rec.update(info)
+        ss = _seed_sequence(cfg, spec)
+        view_seq, plan_seq = ss.spawn(2)
+        rng = np.random.default_rng(view_seq)
+        plan_seed = int(plan_seq.generate_state(1)[0] & 0x7FFFFFFF)
+        rec["seed"] = plan_seed
+        settled = scene.reset(spec.yaw)
+        rec["settled_pose"] = [round(float(v), 6) for v in settled.object_pose]
+        if cfg.view == "partial":
+            cam = cfg.camera
+            el = cfg.elevations[spec.elevation_index] + rng.uniform(-cfg.elevation_jitter, cfg.elevation_jitter)
+            az = cam.azimuth + rng.uniform(-cfg.azimuth_jitter, cfg.azimuth_jitter)
+            dist = cam.distance + rng.uniform(-cfg.distance_jitter, cfg.distance_jitter)
+            cam = replace(cam, elevation=float(np.clip(el, -89.0, 90.0)), azimuth=float(az), distance=float(max(dist, 0.15)))
+            view = render_depth(scene, cam, seed=rng)
+            points, viewpoint, labels = view.points, view.camera_position, view.labels
+            rec.update(elevation=round(cam.elevation, 4), azimuth=round(cam.azimuth, 4), distance=round(cam.distance, 4))
+            rec["n_points"] = int(len(points))
+            rec["n_object_points"] = int((labels == 1).sum())
+        else:
+            points = full_cloud(scene.object, cfg.full_points, scene.object_pose(), seed=int(rng.integers(1 << 31)))
+            labels = np.ones(len(points), dtype=np.int8)
+            centre = points.mean(axis=0)
+            from shapegrasp.sim.camera import camera_pose
+
+            viewpoint = camera_pose(centre, cfg.camera.distance, cfg.camera.elevation, cfg.camera.azimuth)[:3]
+            rec["n_points"] = rec["n_object_points"] = int(len(points))
+        if self.save_views is not None:
+            np.savez_compressed(self.save_views / f"{_safe(spec.key)}.npz", points=points, labels=labels, viewpoint=viewpoint)
+        t0 = time.perf_counter()
+        try:
+            result = self.planner(points, viewpoint, self.gripper, plan_seed)
+        except ShapegraspError as e:
+            rec.update(plan_time=time.perf_counter() - t0, success=False, lifted=False, held=False, survived_shake=False)
+            rec.update(failure="planner error", detail=str(e), n_grasps=0)
+            rec["wall_time"] = time.perf_counter() - t_start
+            return rec
+        rec["plan_time"] = time.perf_counter() - t0
+        timing = getattr(result, "timing", None) or {}
+        rec["plan_timing"] = {k: float(v) for k, v in timing.items() if isinstance(v, (int, float))}
+        grasps = _grasps_of(result)
+        rec["n_grasps"] = len(grasps)
+        if self.save_plans is not None:
+            self._save_plan(spec, result, grasps, info)
+        if not grasps:
+            rec.update(success=False, lifted=False, held=False, survived_shake=False, failure="no grasp", detail="the planner returned no grasp")
+            rec["wall_time"] = time.perf_counter() - t_start
+            return rec
+        g = grasps[0]
+        rec["grasp"] = {
+            "pose": [float(v) for v in g.pose],
+            "preshape": g.preshape,
+            "joints": {k: float(v) for k, v in g.joints.items()},
+            "score": _finite(getattr(g, "score", None)),
+        }
+        tr = run_trial(scene, np.asarray(g.pose, dtype=np.float64), dict(g.joints), spec.yaw, cfg.trial)
+        rec.update(success=tr.success, lifted=tr.lifted, held=tr.held, survived_shake=tr.survived_shake, failure=tr.failure, detail=tr.detail)
+        rec["sim"] = tr.to_dict()
+        rec["wall_time"] = time.perf_counter() - t_start
+        return rec
+
+    def _save_plan(self, spec: TrialSpec, result, grasps, info) -> None:
+        from shapegrasp.planners.result import PlanResult
+
+        if not isinstance(result, PlanResult):
+            result = PlanResult(method=self.config.method, gripper=self.gripper.name, grasps=grasps)
+        frame = dict(result.frame)
+        frame["harness"] = {"object": spec.object, "yaw": spec.yaw, "scale": info["scale"], "gripper": self.config.gripper}
+        result = replace(result, frame=frame)
+        result.save(self.save_plans / f"{_safe(spec.key)}.json")
+
+
+def _finite(x) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _safe(key: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in key)
+
+
+_WORKER: _Worker | None = None
+_WORKER_ERROR: BaseException | None = None
+
+
+def _init_worker(config: EvalConfig, planner: Planner, save_views, save_plans, threads: int) -> None:
+    # An initializer that raises makes multiprocessing.Pool respawn workers forever; keep the
+    # error and raise it from the first task instead, so that it reaches the parent.
+    global _WORKER, _WORKER_ERROR
+    try:
+        import mujoco
+        import torch
+
+        # Unstable trials are recorded as such; MuJoCo's stderr warnings would only garble the
+        # parent's progress bar (its warning counters, which the harness reads, still count).
+        mujoco.set_mju_user_warning(lambda msg: None)
+
+        torch.set_num_threads(max(1, threads))
+        _WORKER = _Worker(config, planner, save_views, save_plans)
+    except BaseException as e:  # noqa: BLE001 - re-raised in _run_in_worker
+        _WORKER_ERROR = e
+
+
+def _run_in_worker(spec: TrialSpec) -> dict[str, Any]:
+    if _WORKER is None:
+        raise _WORKER_ERROR if _WORKER_ERROR is not None else RuntimeError("eval worker not initialised")
+    return _WORKER.run(spec)
+
+
+# ---------------------------------------------------------------------------------------------
+# the run
+
+
+def read_records(path: str | Path, repair: bool = False) -> list[dict[str, Any]]:
+    """Finished trials in a ``trials.jsonl``; a trailing partial line is ignored (and cut if ``repair``)."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    raw = path.read_bytes()
+    records: list[dict[str, Any]] = []
+    good_end = 0
+    pos = 0
+    while pos < len(raw):
+        nl = raw.find(b"\n", pos)
+        if nl < 0:
+            break  # no newline: a line cut by a kill
+        line = raw[pos:nl]
+        try:
+            rec = json.loads(line)
+            if isinstance(rec, dict) and "key" in rec:
+                records.append(rec)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            if nl == len(raw) - 1:
+                break  # a damaged last line
+        good_end = nl + 1
+        pos = nl + 1
+    if repair and good_end < len(raw):
+        with open(path, "r+b") as f:
+            f.truncate(good_end)
+    return records
+
+
+def _check_run_file(out: Path, config: EvalConfig, objects: list[str]) -> None:
+    run_path = out / "run.json"
+    ident = config.identity()
+    if run_path.is_file():
+        try:
+            old = json.loads(run_path.read_text())
+        except (json.JSONDecodeError, OSError):
+            old = None
+        if old is not None:
+            diff = sorted(k for k in set(ident) | set(old.get("config", {})) if ident.get(k) != old.get("config", {}).get(k))
+            if old.get("objects") != objects:
+                diff.append("objects (resolved list)")
+            if diff:
+                raise ConfigError(
+                    f"{out} holds results of a different run (differs in: {', '.join(diff)}); use another --out directory"
+                )
+            return
+    run_path.write_text(json.dumps({"version": RUN_VERSION, "config": ident, "objects": objects}, indent=2))
+
+
+def _default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def run_eval(
+    config: EvalConfig,
+    out_dir: str | Path,
+    planner: Planner | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+    max_new_trials: int | None = None,
+    save_views: bool = False,
+    save_plans: bool = False,
+) -> dict[str, Any]:
+    """Run (or resume) an evaluation and write its summary.
+
+    Args:
+        config: the run's settings.
+        out_dir: output directory (created; resumed when it holds the same run).
+        planner: ``planner(points, viewpoint, gripper, seed)``; None: :func:`make_planner` of
+            ``config.method``.
+        workers: processes (None: every core this process may use; 1: in this process).
+        progress: tqdm progress bar on stderr.
+        max_new_trials: stop after this many new trials (None: all) — a budget for partial runs.
+        save_views: also write each trial's cloud to ``views/KEY.npz``.
+        save_plans: also write each trial's planner result to ``plans/KEY.json`` (for ``execute``).
+
+    Returns:
+        The summary (see :func:`shapegrasp.sim.metrics.summarize`).
+    """
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    objects = resolve_objects(config.objects)
+    _check_run_file(out, config, objects)
+    # Broken library files (random_urdfs/168 has only NaN vertices) are skipped, not scored.
+    skipped: dict[str, str] = {}
+    for name in objects:
+        try:
+            load_object(name)
+        except ShapegraspError as e:
+            skipped[name] = str(e)
+    runnable = [o for o in objects if o not in skipped]
+    planner = planner if planner is not None else make_planner(config.method, config.device)
+    from shapegrasp.grippers import load_gripper
+
+    load_gripper(config.gripper)  # fail here, not in every worker, on a bad gripper (and build its cache once)
+    trials_path = out / "trials.jsonl"
+    done = read_records(trials_path, repair=True)
+    done_keys = {r["key"] for r in done}
+    todo = [s for s in trial_specs(config, runnable) if s.key not in done_keys]
+    if max_new_trials is not None:
+        todo = todo[: max(0, max_new_trials)]
+    views_dir = out / "views" if save_views else None
+    plans_dir = out / "plans" if save_plans else None
+    for d in (views_dir, plans_dir):
+        if d is not None:
+            d.mkdir(exist_ok=True)
+    n_workers = _default_workers() if workers is None else max(1, int(workers))
+    n_workers = min(n_workers, max(1, len(todo)))
+    records = list(done)
+    total = len(done) + len(todo)
+    meta = {
+        "gripper": config.gripper,
+        "objects": config.objects,
+        "n_objects": len(runnable),
+        "skipped_objects": skipped,
+        "method": config.method,
+        "view": config.view,
+        "trials": config.trials,
+        "yaws": list(config.yaws),
+        "elevations": list(config.elevations) if config.view == "partial" else None,
+        "seed": config.seed,
+        "rescale": config.rescale,
+        "device": config.device,
+        "workers": n_workers,
+    }
+    bar = tqdm(total=total, initial=len(done), disable=not progress, desc=f"eval {config.method}", unit="trial", dynamic_ncols=True)
+    try:
+        with open(trials_path, "a", encoding="utf-8") as f:
+
+            def emit(rec: dict[str, Any]) -> None:
+                f.write(json.dumps(rec, default=_json_default) + "\n")
+                f.flush()
+                records.append(rec)
+                bar.update(1)
+                ok = sum(1 for r in records if r.get("success"))
+                bar.set_postfix(success=f"{ok / len(records):.2f}")
+
+            if not todo:
+                pass
+            elif n_workers == 1:
+                worker = _Worker(config, planner, views_dir, plans_dir)
+                for spec in todo:
+                    emit(worker.run(spec))
+            else:
+                threads = max(1, _default_workers() // n_workers)
+                methods = mp.get_all_start_methods()
+                ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
+                with ctx.Pool(
+                    n_workers, initializer=_init_worker, initargs=(config, planner, views_dir, plans_dir, threads)
+                ) as pool:
+                    for rec in pool.imap_unordered(_run_in_worker, todo, chunksize=1):
+                        emit(rec)
+    except BaseException:
+        bar.close()
+        write_summary(records, out, meta)  # what finished is summarised; a rerun resumes
+        raise
+    bar.close()
+    return write_summary(records, out, meta)
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating,)):
+        return float(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")

@@ -1,0 +1,223 @@
+"""Evaluation statistics (thesis §5.5.1, Table 5.1) over trial records.
+
+A trial record is one line of ``trials.jsonl`` (see :mod:`shapegrasp.sim.eval`). The statistics:
+
+* overall and per-object success rates (top-1: each trial executes the best-ranked grasp);
+* Table 5.1: per-group success rate, with group = object × orientation (× camera elevation when
+  it varies), then the mean and standard deviation over groups (population std, ddof = 0) and the
+  fraction of groups whose success rate is ≥ 0.1, ≥ 0.5 and ≥ 0.9;
+* planning-time statistics (and the mean of each reported planner stage), failure-reason counts,
+  simulation wall time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter, defaultdict
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+__all__ = ["group_key", "group_success", "table_5_1", "summarize", "write_summary", "plot_object_success"]
+
+THRESHOLDS = (0.1, 0.5, 0.9)
+
+
+def group_key(rec: dict[str, Any], with_elevation: bool) -> str:
+    k = f"{rec['object']}|yaw={rec['yaw']:g}"
+    if with_elevation and rec.get("elevation_index") is not None:
+        k += f"|elev={rec['elevation_index']}"
+    return k
+
+
+def group_success(records: list[dict[str, Any]]) -> dict[str, float]:
+    """Success rate of each group (object × yaw × elevation when several elevations occur)."""
+    elevs = {r.get("elevation_index") for r in records}
+    with_elev = len(elevs) > 1
+    acc: dict[str, list[bool]] = defaultdict(list)
+    for r in records:
+        acc[group_key(r, with_elev)].append(bool(r["success"]))
+    return {k: float(np.mean(v)) for k, v in sorted(acc.items())}
+
+
+def table_5_1(rates: Iterable[float]) -> dict[str, float]:
+    """Mean, std and fractions of groups at or above 0.1/0.5/0.9 (thesis Table 5.1)."""
+    x = np.asarray(list(rates), dtype=np.float64)
+    if len(x) == 0:
+        return {"groups": 0, "mean": float("nan"), "std": float("nan"), **{f">={t}": float("nan") for t in THRESHOLDS}}
+    out = {"groups": int(len(x)), "mean": float(x.mean()), "std": float(x.std())}
+    for t in THRESHOLDS:
+        out[f">={t}"] = float((x >= t - 1e-12).mean())
+    return out
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=np.float64)
+    if len(v) == 0:
+        return {"n": 0}
+    return {
+        "n": int(len(v)),
+        "mean": float(v.mean()),
+        "std": float(v.std()),
+        "median": float(np.median(v)),
+        "p90": float(np.percentile(v, 90)),
+        "min": float(v.min()),
+        "max": float(v.max()),
+        "total": float(v.sum()),
+    }
+
+
+def summarize(records: list[dict[str, Any]], meta: dict[str, Any] | None = None) -> dict[str, Any]:
+    """All statistics of a run as plain data."""
+    n = len(records)
+    succ = [bool(r["success"]) for r in records]
+    per_object: dict[str, dict[str, Any]] = {}
+    by_obj: dict[str, list[dict]] = defaultdict(list)
+    for r in records:
+        by_obj[r["object"]].append(r)
+    for name, rs in sorted(by_obj.items()):
+        per_object[name] = {
+            "trials": len(rs),
+            "success_rate": float(np.mean([r["success"] for r in rs])),
+            "lifted_rate": float(np.mean([r.get("lifted", False) for r in rs])),
+            "held_rate": float(np.mean([r.get("held", False) for r in rs])),
+            "scale": rs[0].get("scale"),
+            "fits_unscaled": rs[0].get("fits_unscaled"),
+            "mass_kg": rs[0].get("mass"),
+            "split": rs[0].get("split"),
+            "failures": dict(Counter(r.get("failure") or "success" for r in rs)),
+        }
+    groups = group_success(records)
+    stage_vals: dict[str, list[float]] = defaultdict(list)
+    for r in records:
+        for k, v in (r.get("plan_timing") or {}).items():
+            if isinstance(v, (int, float)):
+                stage_vals[k].append(float(v))
+    return {
+        "meta": meta or {},
+        "trials": n,
+        "successes": int(sum(succ)),
+        "success_rate": float(np.mean(succ)) if n else float("nan"),
+        "lifted_rate": float(np.mean([r.get("lifted", False) for r in records])) if n else float("nan"),
+        "held_rate": float(np.mean([r.get("held", False) for r in records])) if n else float("nan"),
+        "table_5_1": table_5_1(groups.values()),
+        "groups": groups,
+        "per_object": per_object,
+        "failures": dict(Counter(r.get("failure") or "success" for r in records)),
+        "planning_time_s": _stats([r.get("plan_time") for r in records]),
+        "planning_stages_mean_s": {k: float(np.mean(v)) for k, v in sorted(stage_vals.items())},
+        "sim_wall_time_s": _stats([(r.get("sim") or {}).get("wall_time") for r in records if r.get("sim")]),
+        "objects_fit_unscaled": int(sum(1 for v in per_object.values() if v["fits_unscaled"])),
+    }
+
+
+def _markdown(s: dict[str, Any]) -> str:
+    m = s.get("meta", {})
+    lines = [f"# Evaluation: {m.get('method', '?')} on {m.get('objects', '?')} with {m.get('gripper', '?')}", ""]
+    if m:
+        lines.append(
+            f"view {m.get('view')}, {m.get('trials')} trials per group, yaws {m.get('yaws')}, "
+            f"elevations {m.get('elevations')}, seed {m.get('seed')}, rescale {m.get('rescale')}"
+        )
+        lines.append("")
+        for name, why in (m.get("skipped_objects") or {}).items():
+            lines.append(f"- skipped {name}: {why}")
+        if m.get("skipped_objects"):
+            lines.append("")
+    t = s["table_5_1"]
+    lines += [
+        f"**Top-1 success: {s['successes']}/{s['trials']} = {s['success_rate']:.3f}** "
+        f"(lifted {s['lifted_rate']:.3f}, held 5 s {s['held_rate']:.3f})",
+        "",
+        "## Group statistics (thesis Table 5.1)",
+        "",
+        "| groups | mean ↑ | std ↓ | ≥ 0.1 ↑ | ≥ 0.5 ↑ | ≥ 0.9 ↑ |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: |",
+        f"| {t['groups']} | {t['mean']:.3f} | {t['std']:.3f} | {t['>=0.1']:.3f} | {t['>=0.5']:.3f} | {t['>=0.9']:.3f} |",
+        "",
+        "## Failure reasons",
+        "",
+        "| outcome | trials |",
+        "| --- | ---: |",
+    ]
+    for k, v in sorted(s["failures"].items(), key=lambda kv: -kv[1]):
+        lines.append(f"| {k} | {v} |")
+    p = s["planning_time_s"]
+    lines += ["", "## Planning time (s)", ""]
+    if p.get("n"):
+        lines += [
+            "| mean | std | median | p90 | max |",
+            "| ---: | ---: | ---: | ---: | ---: |",
+            f"| {p['mean']:.3f} | {p['std']:.3f} | {p['median']:.3f} | {p['p90']:.3f} | {p['max']:.3f} |",
+        ]
+        if s["planning_stages_mean_s"]:
+            lines += ["", "Mean per stage: " + ", ".join(f"{k} {v:.3f}" for k, v in s["planning_stages_mean_s"].items())]
+    lines += [
+        "",
+        "## Per object",
+        "",
+        "| object | trials | success | lifted | scale | fits unscaled |",
+        "| --- | ---: | ---: | ---: | ---: | :---: |",
+    ]
+    for name, o in s["per_object"].items():
+        sc = o["scale"]
+        lines.append(
+            f"| {name} | {o['trials']} | {o['success_rate']:.2f} | {o['lifted_rate']:.2f} | "
+            f"{sc:.3f} | {'yes' if o['fits_unscaled'] else 'no'} |" if sc is not None else
+            f"| {name} | {o['trials']} | {o['success_rate']:.2f} | {o['lifted_rate']:.2f} | - | - |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot_object_success(summary: dict[str, Any], path: str | Path) -> Path:
+    """Bar chart of per-object success rates (sorted), as PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    items = sorted(summary["per_object"].items(), key=lambda kv: (-kv[1]["success_rate"], kv[0]))
+    names = [k for k, _ in items]
+    rates = [v["success_rate"] for _, v in items]
+    width = min(40.0, max(6.0, 0.18 * len(names) + 2))
+    fig, ax = plt.subplots(figsize=(width, 4.0))
+    ax.bar(range(len(names)), rates, color="tab:blue")
+    ax.axhline(summary["success_rate"], color="tab:red", lw=1, ls="--", label=f"overall {summary['success_rate']:.2f}")
+    ax.set_xticks(range(len(names)))
+    ax.set_xticklabels([n.replace("random_urdfs/", "r") for n in names], rotation=90, fontsize=7)
+    ax.set_ylim(0, 1.02)
+    ax.set_ylabel("success rate")
+    m = summary.get("meta", {})
+    ax.set_title(f"top-1 success per object: {m.get('method', '')} / {m.get('gripper', '')} / {m.get('view', '')}")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _clean(x: Any) -> Any:
+    """Plain JSON: non-finite floats become null."""
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def write_summary(records: list[dict[str, Any]], out_dir: str | Path, meta: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Write ``summary.json``, ``summary.md`` and ``success_by_object.png`` into ``out_dir``."""
+    out = Path(out_dir)
+    s = summarize(records, meta)
+    (out / "summary.json").write_text(json.dumps(_clean(s), indent=2))
+    (out / "summary.md").write_text(_markdown(s))
+    if records:
+        plot_object_success(s, out / "success_by_object.png")
+    return s

@@ -1,0 +1,465 @@
+"""The MuJoCo grasp scene (SPEC "Simulation harness"): table, object, free-floating hand.
+
+One :class:`Scene` is composed with :class:`mujoco.MjSpec` from
+
+* the gripper's own spec, :func:`shapegrasp.grippers.model.hand_spec` with actuators — the spec the
+  planner compiles for its point clouds and SDFs, so both see the same meshes at the same poses.
+  Its flange body ``gripper`` gets a free joint, gravity compensation, and a weld to the mocap
+  body ``hand_target``: the hand is driven by moving the mocap body, pushes back on contact, and
+  keeps its real finger joints and position actuators;
+* a table plane at z = 0;
+* the object as a free body ``object`` of convex geoms (mesh hulls or exact primitives) with its
+  library mass.
+
+The harness frame ("object frame" of the SPEC) is the scene's world frame: z up, table top at
+z = 0, the object settled near the origin. :meth:`Scene.settle` drops the object at one of the
+yaw orientations and steps until it is at rest; the settled state is cached per yaw so that every
+trial starts from the identical state (bit-identical reruns).
+
+All MuJoCo model building of the harness happens here; the contact and solver settings are in
+:class:`SimConfig` and justified in ``docs/SIMULATION.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import mujoco
+import numpy as np
+
+from shapegrasp.data.objects import SimObject
+from shapegrasp.errors import ConfigError, GripperError
+from shapegrasp.grippers.description import GripperDescription
+from shapegrasp.grippers.gripper import Gripper
+from shapegrasp.grippers.model import PREFIX, ROOT, hand_spec, joint_qpos
+from shapegrasp.sim import poses
+
+__all__ = ["SimConfig", "Scene", "HAND_GROUP", "OBJECT_BODY", "TARGET_BODY", "TABLE_GEOM"]
+
+OBJECT_BODY = "object"  # the object's free body
+TARGET_BODY = "hand_target"  # the mocap body the hand is welded to
+TABLE_GEOM = "table"
+HAND_GROUP = 3  # geom group of the hand (excluded from depth rays)
+_ALL_BITS = 0x7FFFFFFF  # contype/conaffinity of table and object: they collide with every hand geom
+
+_INTEGRATORS = {
+    "euler": mujoco.mjtIntegrator.mjINT_EULER,
+    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+    "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
+    "rk4": mujoco.mjtIntegrator.mjINT_RK4,
+}
+_CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Physics settings of the harness (they decide what "holds" means; see docs/SIMULATION.md)."""
+
+    timestep: float = 0.004  # s, integration step
+    integrator: str = "implicitfast"  # euler | implicitfast | implicit | rk4
+    cone: str = "elliptic"  # friction cone: elliptic (exact Coulomb) | pyramidal
+    impratio: float = 10.0  # friction-to-normal impedance ratio (>1 makes friction stiffer: less creep)
+    iterations: int = 50  # constraint solver iterations (Newton)
+    ls_iterations: int = 20  # line-search iterations per solver iteration
+    tolerance: float = 1e-8  # solver early-exit tolerance
+    noslip_iterations: int = 10  # post-solve no-slip iterations: removes soft-friction creep (0: off)
+    multiccd: bool = True  # several contact points for flat convex-convex contacts (finger pads)
+    finger_friction: float | None = None  # hand sliding friction (unitless); None: the description's `friction`
+    finger_torsional: float = 0.005  # hand torsional friction, m (≈ pad contact radius × μ)
+    finger_rolling: float = 0.0001  # hand rolling friction, m
+    finger_condim: int = 4  # hand contacts: 4 = sliding + torsional friction (resists pivoting in a pinch)
+    table_friction: float = 0.6  # table sliding friction (unitless)
+    table_torsional: float = 0.002  # table torsional friction, m
+    table_condim: int = 3  # object-table contacts: sliding friction only
+    contact_solref: tuple[float, float] = (0.008, 1.0)  # contact (time constant s, damping ratio)
+    contact_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)  # contact impedance (d0, dwidth, width m, mid, power)
+    weld_solref: tuple[float, float] = (0.008, 1.0)  # mocap weld (time constant s, damping ratio)
+    weld_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)  # mocap weld impedance
+    coupling_solref: tuple[float, float] | None = None  # finger joint couplings (mimic joints); None: the hand model's (8 ms)
+    hand_gravcomp: bool = True  # cancel gravity on the hand (an arm would hold it up)
+    object_margin: float = 0.0  # collision margin of object geoms, m
+    settle_max_time: float = 2.0  # s, longest settling after the drop
+    settle_lin_vel: float = 0.003  # m/s, the object is at rest below this speed ...
+    settle_ang_vel: float = 0.03  # rad/s, ... and this angular speed ...
+    settle_window: float = 0.1  # s, ... for this long
+    drop_clearance: float = 0.002  # m, gap between the object's lowest point and the table at the drop
+    park_position: tuple[float, float, float] = (0.0, 0.0, 1.5)  # m, where the hand waits (out of view)
+    table_half_size: float = 1.0  # m, half side of the table plane (its collisions are infinite)
+    max_contacts: int = 2000  # contact buffer size (nconmax)
+
+    def __post_init__(self) -> None:
+        if self.integrator not in _INTEGRATORS:
+            raise ConfigError(f"SimConfig.integrator must be one of {sorted(_INTEGRATORS)}, got {self.integrator!r}")
+        if self.cone not in _CONES:
+            raise ConfigError(f"SimConfig.cone must be elliptic or pyramidal, got {self.cone!r}")
+        if not (1e-4 <= self.timestep <= 0.02):
+            raise ConfigError(f"SimConfig.timestep must be within [0.0001, 0.02] s, got {self.timestep}")
+        if self.finger_condim not in (1, 3, 4, 6) or self.table_condim not in (1, 3, 4, 6):
+            raise ConfigError("SimConfig condim values must be 1, 3, 4 or 6")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class SettledState:
+    """The state of a scene after the object came to rest at one yaw."""
+
+    yaw_deg: float  # drop yaw, deg
+    state: np.ndarray  # mjSTATE_INTEGRATION vector
+    object_pose: np.ndarray  # (7,) settled T_world_obj
+    settle_time: float  # simulated seconds until at rest (or the limit)
+    at_rest: bool  # False when the limit was hit first
+    stable: bool = True  # False when the settle itself went unstable
+    info: dict = field(default_factory=dict)
+
+
+class Scene:
+    """A compiled grasp scene for one object and one gripper.
+
+    Args:
+        obj: the object (already rescaled if wanted).
+        gripper: a :class:`Gripper` or its description.
+        config: physics settings.
+    """
+
+    def __init__(self, obj: SimObject, gripper: Gripper | GripperDescription, config: SimConfig | None = None):
+        self.object = obj
+        self.description = gripper.description if isinstance(gripper, Gripper) else gripper
+        self.config = config or SimConfig()
+        self.spec = self._compose()
+        try:
+            self.model = self.spec.compile()
+        except Exception as e:
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise GripperError(f"cannot compile the grasp scene for {self.description.name!r} and {obj.name!r}: {first}") from None
+        self.data = mujoco.MjData(self.model)
+        self._index()
+        self._settled: dict[float, SettledState] = {}
+        self._state_size = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION)
+
+    # -- building -------------------------------------------------------------------------------
+    def _compose(self) -> mujoco.MjSpec:
+        cfg, desc, obj = self.config, self.description, self.object
+        spec = hand_spec(desc, actuators=True)
+        spec.modelname = f"grasp_{desc.name}"
+        o = spec.option
+        o.timestep = cfg.timestep
+        o.integrator = _INTEGRATORS[cfg.integrator]
+        o.cone = _CONES[cfg.cone]
+        o.impratio = cfg.impratio
+        o.iterations = cfg.iterations
+        o.ls_iterations = cfg.ls_iterations
+        o.tolerance = cfg.tolerance
+        o.noslip_iterations = cfg.noslip_iterations
+        o.gravity = [0.0, 0.0, -9.81]
+        if not cfg.multiccd:
+            o.disableflags |= mujoco.mjtDisableBit.mjDSBL_MULTICCD
+        spec.nconmax = cfg.max_contacts
+
+        # The hand: every geom and body already in the spec belongs to it.
+        mu = desc.friction if cfg.finger_friction is None else cfg.finger_friction
+        for g in spec.geoms:
+            g.group = HAND_GROUP
+            if g.contype == 0 and g.conaffinity == 0:
+                continue  # visual-only geom
+            g.friction = [mu, cfg.finger_torsional, cfg.finger_rolling]
+            g.condim = cfg.finger_condim
+            g.priority = 1  # hand-object contacts take the hand's friction, condim and softness
+            g.solref = list(cfg.contact_solref)
+            g.solimp = list(cfg.contact_solimp)
+        if cfg.coupling_solref is not None:
+            # Mimic/coupled finger joints are geared in the real hands: stiffen MuJoCo's default
+            # soft (0.02 s) joint equalities so that coupled fingers do not drift apart under load.
+            for eq in spec.equalities:
+                if eq.type == mujoco.mjtEq.mjEQ_JOINT:
+                    eq.solref = list(cfg.coupling_solref)
+        root = spec.body(ROOT)
+        root.add_freejoint(name="hand_free")
+        if cfg.hand_gravcomp:
+            for b in _subtree(root):
+                b.gravcomp = 1.0
+        root.pos = list(cfg.park_position)
+
+        target = spec.worldbody.add_body(name=TARGET_BODY, mocap=True, pos=list(cfg.park_position))
+        weld = spec.add_equality()
+        weld.name = "hand_weld"
+        weld.type = mujoco.mjtEq.mjEQ_WELD
+        weld.objtype = mujoco.mjtObj.mjOBJ_BODY
+        weld.name1, weld.name2 = ROOT, TARGET_BODY
+        data = np.zeros(len(weld.data))
+        data[6] = 1.0  # relpose = identity: the flange coincides with the target (not the qpos0 offset)
+        data[10] = 1.0  # torquescale
+        weld.data = data
+        weld.solref = list(cfg.weld_solref)
+        weld.solimp = list(cfg.weld_solimp)
+
+        table = spec.worldbody.add_geom(name=TABLE_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE)
+        table.size = [cfg.table_half_size, cfg.table_half_size, 0.05]
+        table.friction = [cfg.table_friction, cfg.table_torsional, 0.0001]
+        table.condim = cfg.table_condim
+        table.priority = 2  # hand-table and object-table contacts take the table's settings
+        table.contype = table.conaffinity = _ALL_BITS
+        table.solref = list(cfg.contact_solref)
+        table.solimp = list(cfg.contact_solimp)
+        table.rgba = [0.8, 0.8, 0.75, 1.0]
+
+        body = spec.worldbody.add_body(name=OBJECT_BODY, pos=[0.0, 0.0, 0.5])
+        body.add_freejoint(name="object_free")
+        vols = np.array([max(p.mesh.volume, 1e-12) for p in obj.parts])
+        masses = obj.mass * vols / vols.sum()
+        for k, (part, m) in enumerate(zip(obj.parts, masses)):
+            g = body.add_geom(name=f"object/{k}")
+            if part.kind == "mesh":
+                mesh = spec.add_mesh(name=f"object_mesh/{k}")
+                mesh.uservert = np.asarray(part.mesh.vertices, dtype=np.float32).reshape(-1)
+                mesh.userface = np.asarray(part.mesh.faces, dtype=np.int32).reshape(-1)
+                g.type = mujoco.mjtGeom.mjGEOM_MESH
+                g.meshname = mesh.name
+            else:
+                g.type = {
+                    "box": mujoco.mjtGeom.mjGEOM_BOX,
+                    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+                    "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+                }[part.kind]
+                size = list(part.size) + [0.0] * (3 - len(part.size))
+                g.size = size
+                g.pos = list(part.pose[:3])
+                g.quat = list(part.pose[3:])
+            g.mass = float(m)
+            g.contype = g.conaffinity = _ALL_BITS
+            g.condim = 3
+            g.margin = cfg.object_margin
+            g.group = 0
+            g.rgba = [0.2, 0.4, 0.9, 1.0]
+        return spec
+
+    def _index(self) -> None:
+        m = self.model
+        self.root_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, ROOT)
+        self.object_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+        self.mocap_id = int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, TARGET_BODY)])
+        self.table_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, TABLE_GEOM)
+        hand_free = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "hand_free")
+        obj_free = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object_free")
+        self.hand_qadr = int(m.jnt_qposadr[hand_free])
+        self.hand_vadr = int(m.jnt_dofadr[hand_free])
+        self.obj_qadr = int(m.jnt_qposadr[obj_free])
+        self.obj_vadr = int(m.jnt_dofadr[obj_free])
+        root_of = m.body_rootid
+        self.hand_bodies = np.nonzero(root_of == self.root_id)[0]
+        collide = (m.geom_contype != 0) | (m.geom_conaffinity != 0)
+        self.hand_geoms = np.nonzero((root_of[m.geom_bodyid] == self.root_id) & collide)[0]
+        self.object_geoms = np.nonzero(m.geom_bodyid == self.object_id)[0]
+        # Finger geoms: on a body that moves relative to the palm (a joint between it and the flange).
+        moving = np.zeros(m.nbody, dtype=bool)
+        for b in self.hand_bodies:
+            c = int(b)
+            while c != self.root_id and c != 0:
+                if m.body_jntnum[c] > 0:
+                    moving[b] = True
+                    break
+                c = int(m.body_parentid[c])
+        self.finger_geoms = np.array([g for g in self.hand_geoms if moving[m.geom_bodyid[g]]], dtype=int)
+        self.is_hand_geom = np.zeros(m.ngeom, dtype=bool)
+        self.is_hand_geom[self.hand_geoms] = True
+        self.is_finger_geom = np.zeros(m.ngeom, dtype=bool)
+        self.is_finger_geom[self.finger_geoms] = True
+        self.is_object_geom = np.zeros(m.ngeom, dtype=bool)
+        self.is_object_geom[self.object_geoms] = True
+        # Finger joints (every hinge/slide of the hand) and the driven ones.
+        self.finger_joints = [j for j in range(m.njnt) if m.jnt_bodyid[j] in set(self.hand_bodies.tolist()) and j != hand_free]
+        self.finger_joint_names = [m.joint(j).name.removeprefix(PREFIX) for j in self.finger_joints]
+        self.finger_qadr = np.array([m.jnt_qposadr[j] for j in self.finger_joints], dtype=int)
+        self.finger_vadr = np.array([m.jnt_dofadr[j] for j in self.finger_joints], dtype=int)
+        self.actuated = list(self.description.actuation.joints)
+        self.actuator_ids = np.array(
+            [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{PREFIX}act_{j}") for j in self.actuated], dtype=int
+        )
+        self.actuated_qadr = np.array(
+            [m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, PREFIX + j)] for j in self.actuated], dtype=int
+        )
+        self.actuated_range = np.array(
+            [m.jnt_range[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, PREFIX + j)] for j in self.actuated]
+        )
+
+    # -- state ----------------------------------------------------------------------------------
+    def get_state(self) -> np.ndarray:
+        s = np.empty(self._state_size)
+        mujoco.mj_getState(self.model, self.data, s, mujoco.mjtState.mjSTATE_INTEGRATION)
+        return s
+
+    def set_state(self, state: np.ndarray) -> None:
+        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        self.data.time = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    def unstable(self) -> str | None:
+        """Why the simulation is unusable now (NaN, MuJoCo warning, runaway speed), or None."""
+        d = self.data
+        W = mujoco.mjtWarning
+        for w in (W.mjWARN_BADQACC, W.mjWARN_BADQVEL, W.mjWARN_BADQPOS, W.mjWARN_CONTACTFULL, W.mjWARN_CNSTRFULL):
+            if d.warning[w].number > 0:
+                return f"MuJoCo warning {w.name}"
+        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
+            return "non-finite state"
+        v = d.qvel
+        lin = max(np.abs(v[self.obj_vadr : self.obj_vadr + 3]).max(), np.abs(v[self.hand_vadr : self.hand_vadr + 3]).max())
+        ang = max(np.abs(v[self.obj_vadr + 3 : self.obj_vadr + 6]).max(), np.abs(v[self.hand_vadr + 3 : self.hand_vadr + 6]).max())
+        if lin > 20.0 or ang > 300.0:
+            return f"runaway velocity ({lin:.0f} m/s, {ang:.0f} rad/s)"
+        return None
+
+    # -- poses ----------------------------------------------------------------------------------
+    def object_pose(self) -> np.ndarray:
+        """``T_world_obj`` (7,) of the object body now."""
+        return np.concatenate([self.data.xpos[self.object_id], self.data.xquat[self.object_id]])
+
+    def hand_pose(self) -> np.ndarray:
+        """``T_world_grip`` (7,) of the flange body now."""
+        return np.concatenate([self.data.xpos[self.root_id], self.data.xquat[self.root_id]])
+
+    def target_pose(self) -> np.ndarray:
+        return np.concatenate([self.data.mocap_pos[self.mocap_id], self.data.mocap_quat[self.mocap_id]])
+
+    def set_target(self, pose: np.ndarray) -> None:
+        self.data.mocap_pos[self.mocap_id] = pose[:3]
+        self.data.mocap_quat[self.mocap_id] = pose[3:]
+
+    def preshape_qpos(self, joints: dict[str, float]) -> np.ndarray:
+        """Finger joint values (in ``finger_joints`` order) of a preshape, couplings applied."""
+        q = joint_qpos(self.model, self.description, joints)
+        return q[self.finger_qadr]
+
+    def place_hand(self, pose: np.ndarray, joints: dict[str, float] | None = None) -> None:
+        """Teleport the hand (flange pose and target) and, if given, set its finger preshape."""
+        d = self.data
+        d.qpos[self.hand_qadr : self.hand_qadr + 7] = pose
+        d.qvel[self.hand_vadr : self.hand_vadr + 6] = 0.0
+        self.set_target(np.asarray(pose, dtype=np.float64))
+        if joints is not None:
+            qf = self.preshape_qpos(joints)
+            d.qpos[self.finger_qadr] = qf
+            d.qvel[self.finger_vadr] = 0.0
+            d.ctrl[self.actuator_ids] = d.qpos[self.actuated_qadr]
+        mujoco.mj_forward(self.model, d)
+
+    def park_hand(self) -> None:
+        self.place_hand(np.array([*self.config.park_position, 1.0, 0.0, 0.0, 0.0]))
+
+    def closed_ctrl(self, open_ctrl: np.ndarray) -> np.ndarray:
+        """Actuator targets when closed: ``actuation.closed``; driven joints without one hold their value."""
+        closed = self.description.actuation.closed
+        return np.array([closed.get(j, open_ctrl[i]) for i, j in enumerate(self.actuated)])
+
+    # -- contacts -------------------------------------------------------------------------------
+    def contact_pairs(self, max_dist: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """``(geom pairs (C, 2), distances (C,))`` of the active contacts with distance <= max_dist."""
+        d = self.data
+        n = d.ncon
+        if n == 0:
+            return np.zeros((0, 2), dtype=int), np.zeros(0)
+        geom = np.asarray(d.contact.geom[:n])
+        dist = np.asarray(d.contact.dist[:n])
+        keep = dist <= max_dist
+        return geom[keep], dist[keep]
+
+    def touching(self, kind_a: str, kind_b: str, max_dist: float = 0.0) -> tuple[bool, float]:
+        """Whether geoms of kind_a touch kind_b, and the deepest penetration (m, >= 0).
+
+        Kinds: ``hand``, ``finger``, ``object``, ``table``.
+        """
+        pairs, dist = self.contact_pairs(max_dist)
+        if len(pairs) == 0:
+            return False, 0.0
+        a = self._mask(kind_a)
+        b = self._mask(kind_b)
+        hit = (a[pairs[:, 0]] & b[pairs[:, 1]]) | (b[pairs[:, 0]] & a[pairs[:, 1]])
+        if not hit.any():
+            return False, 0.0
+        return True, float(max(0.0, -dist[hit].min()))
+
+    def _mask(self, kind: str) -> np.ndarray:
+        if kind == "hand":
+            return self.is_hand_geom
+        if kind == "finger":
+            return self.is_finger_geom
+        if kind == "object":
+            return self.is_object_geom
+        if kind == "table":
+            m = np.zeros(self.model.ngeom, dtype=bool)
+            m[self.table_geom] = True
+            return m
+        raise ValueError(kind)
+
+    # -- settling -------------------------------------------------------------------------------
+    def settle(self, yaw_deg: float = 0.0) -> SettledState:
+        """Drop the object at ``yaw_deg`` about z and step until it rests (cached per yaw)."""
+        key = round(float(yaw_deg) % 360.0, 6)
+        if key in self._settled:
+            return self._settled[key]
+        cfg, m, d = self.config, self.model, self.data
+        mujoco.mj_resetData(m, d)
+        q = poses.yaw_quat(math.radians(key))
+        R = poses.quat_to_mat(q)
+        v = self.object.vertices @ R.T
+        lo, hi = v.min(0), v.max(0)
+        pos = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2] + cfg.drop_clearance])
+        d.qpos[self.obj_qadr : self.obj_qadr + 7] = np.concatenate([pos, q])
+        self.park_hand()
+        steps_window = max(1, int(round(cfg.settle_window / cfg.timestep)))
+        chunk = 10
+        calm = 0
+        at_rest = False
+        stable = True
+        max_steps = int(round(cfg.settle_max_time / cfg.timestep))
+        n = 0
+        while n < max_steps:
+            mujoco.mj_step(m, d, nstep=chunk)
+            n += chunk
+            if self.unstable():
+                stable = False
+                break
+            vel = d.qvel[self.obj_vadr : self.obj_vadr + 6]
+            if np.abs(vel[:3]).max() < cfg.settle_lin_vel and np.abs(vel[3:]).max() < cfg.settle_ang_vel:
+                calm += chunk
+                if calm >= steps_window:
+                    at_rest = True
+                    break
+            else:
+                calm = 0
+        settle_time = n * cfg.timestep
+        d.qvel[:] = 0.0
+        d.qacc_warmstart[:] = 0.0
+        d.time = 0.0
+        mujoco.mj_forward(m, d)
+        st = SettledState(
+            yaw_deg=key,
+            state=self.get_state(),
+            object_pose=self.object_pose(),
+            settle_time=settle_time,
+            at_rest=at_rest,
+            stable=stable,
+        )
+        self._settled[key] = st
+        return st
+
+    def reset(self, yaw_deg: float = 0.0) -> SettledState:
+        """Restore the settled state of ``yaw_deg`` (settling first if needed), hand parked."""
+        st = self.settle(yaw_deg)
+        self.set_state(st.state)
+        return st
+
+    # -- geometry of the settled object ---------------------------------------------------------
+    def object_vertices_world(self) -> np.ndarray:
+        """The object's hull vertices in the world frame at the current state."""
+        return poses.transform(self.object_pose(), self.object.vertices)
+
+
+def _subtree(body) -> list:
+    out = [body]
+    for child in body.bodies:
+        out += _subtree(child)
+    return out

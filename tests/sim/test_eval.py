@@ -1,0 +1,155 @@
+"""Evaluation runs: records, resume after a kill, determinism across workers, summaries, metrics."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from shapegrasp.errors import CloudError, ConfigError
+from shapegrasp.planners.result import PlanResult
+from shapegrasp.sim.baseline import TopDownPlanner
+from shapegrasp.sim.eval import EvalConfig, read_records, run_eval, trial_specs
+from shapegrasp.sim.metrics import group_success, summarize, table_5_1
+from shapegrasp.sim.trial import TrialConfig
+
+FAST = TrialConfig(hold_time=1.0, shake_cycles=1)  # short simulations for the tests
+
+
+def _cfg(**kw) -> EvalConfig:
+    base = dict(objects="cube", method="sim-topdown", view="full", trials=2, yaws=(0.0, 90.0), trial=FAST, full_points=600)
+    base.update(kw)
+    return EvalConfig(**base)
+
+
+def _strip(rec: dict) -> dict:
+    rec = dict(rec)
+    for k in ("wall_time", "plan_time", "plan_timing"):
+        rec.pop(k, None)
+    if "sim" in rec:
+        rec["sim"] = {k: v for k, v in rec["sim"].items() if k not in ("wall_time", "phase_wall")}
+    return rec
+
+
+def test_small_run_writes_records_and_summaries(tmp_path):
+    s = run_eval(_cfg(), tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
+    recs = read_records(tmp_path / "trials.jsonl")
+    assert len(recs) == 4 and s["trials"] == 4
+    assert len({r["key"] for r in recs}) == 4
+    r = recs[0]
+    for k in ("object", "yaw", "trial", "seed", "scale", "fits_unscaled", "mass", "plan_time", "n_grasps", "grasp", "success", "lifted", "held", "survived_shake", "failure", "sim"):
+        assert k in r, k
+    assert r["scale"] == 1.0 and r["fits_unscaled"] is True and r["mass"] == pytest.approx(0.1)
+    assert s["success_rate"] == 1.0  # top-down on a 5 cm cube from its full cloud
+    assert s["table_5_1"]["groups"] == 2 and s["table_5_1"]["mean"] == 1.0
+    for f in ("summary.json", "summary.md", "success_by_object.png", "run.json"):
+        assert (tmp_path / f).is_file(), f
+    md = (tmp_path / "summary.md").read_text()
+    assert "Table 5.1" in md and "| cube |" in md
+    assert json.loads((tmp_path / "summary.json").read_text())["per_object"]["cube"]["trials"] == 4
+
+
+def test_resume_after_a_kill_keeps_finished_trials_and_repeats_none(tmp_path):
+    cfg = _cfg(trials=3)
+    run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False, max_new_trials=2)
+    path = tmp_path / "trials.jsonl"
+    before = path.read_bytes()
+    assert len(read_records(path)) == 2
+    # a kill in the middle of writing the third line
+    with open(path, "ab") as f:
+        f.write(b'{"key": "cube|yaw=0|elev=-|t=2", "object": "cu')
+    assert len(read_records(path)) == 2  # the partial line is ignored
+    s = run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
+    after = path.read_bytes()
+    assert after.startswith(before)  # finished trials untouched
+    recs = read_records(path)
+    keys = [r["key"] for r in recs]
+    assert len(keys) == 6 and len(set(keys)) == 6 and s["trials"] == 6
+    assert set(keys) == {t.key for t in trial_specs(cfg, ["cube"])}
+    assert all(line.startswith(b"{") for line in after.splitlines())
+    # a third run has nothing left to do
+    run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
+    assert path.read_bytes() == after
+
+
+def test_resume_refuses_a_different_run(tmp_path):
+    run_eval(_cfg(trials=1, yaws=(0.0,)), tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
+    with pytest.raises(ConfigError, match="different run.*trials"):
+        run_eval(_cfg(trials=2, yaws=(0.0,)), tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
+
+
+def test_same_seed_same_records_in_process_and_in_workers(tmp_path):
+    cfg = _cfg(view="partial", elevations=(30.0,), yaws=(0.0, 180.0))
+    run_eval(cfg, tmp_path / "a", planner=TopDownPlanner(), workers=1, progress=False)
+    run_eval(cfg, tmp_path / "b", planner=TopDownPlanner(), workers=2, progress=False)
+    a = {r["key"]: _strip(r) for r in read_records(tmp_path / "a" / "trials.jsonl")}
+    b = {r["key"]: _strip(r) for r in read_records(tmp_path / "b" / "trials.jsonl")}
+    assert a == b and len(a) == 4
+    # views differ between trials of a group (fresh seeded view per trial)
+    e = [a[k]["elevation"] for k in sorted(a)]
+    assert len(set(e)) == 4
+
+
+def _no_grasps(points, viewpoint, gripper, seed):
+    return PlanResult(method="none", gripper=gripper.name, grasps=[])
+
+
+def _refuses(points, viewpoint, gripper, seed):
+    raise CloudError("too few points")
+
+
+def test_planner_outcomes_without_a_grasp_are_recorded(tmp_path):
+    s = run_eval(_cfg(trials=1, yaws=(0.0,)), tmp_path / "none", planner=_no_grasps, workers=1, progress=False)
+    assert s["failures"] == {"no grasp": 1}
+    s = run_eval(_cfg(trials=1, yaws=(0.0,)), tmp_path / "err", planner=_refuses, workers=1, progress=False)
+    assert s["failures"] == {"planner error": 1}
+    assert read_records(tmp_path / "err" / "trials.jsonl")[0]["detail"] == "too few points"
+
+
+def test_trial_specs_cover_groups():
+    cfg = EvalConfig(objects="mug", trials=3, yaws=(0.0, 90.0, 180.0, 270.0), elevations=(20.0, 50.0))
+    specs = trial_specs(cfg, ["mug", "duck"])
+    assert len(specs) == 2 * 4 * 2 * 3 and len({s.key for s in specs}) == len(specs)
+    full = trial_specs(EvalConfig(view="full", trials=3), ["mug"])
+    assert len(full) == 4 * 3 and all(s.elevation_index is None for s in full)
+    with pytest.raises(ConfigError):
+        EvalConfig(view="sideways")
+
+
+# -- metrics ------------------------------------------------------------------------------------
+
+
+def test_table_5_1_statistics():
+    t = table_5_1([0.0, 0.2, 0.5, 1.0])
+    assert t["groups"] == 4
+    assert t["mean"] == pytest.approx(0.425)
+    assert t["std"] == pytest.approx(np.std([0.0, 0.2, 0.5, 1.0]))
+    assert (t[">=0.1"], t[">=0.5"], t[">=0.9"]) == (0.75, 0.5, 0.25)
+    assert table_5_1([0.1])[">=0.1"] == 1.0  # inclusive thresholds
+
+
+def _rec(obj, yaw, e, t, ok, failure=None, plan_time=1.0):
+    return {"key": f"{obj}|{yaw}|{e}|{t}", "object": obj, "yaw": yaw, "elevation_index": e, "trial": t, "success": ok,
+            "lifted": ok, "held": ok, "failure": None if ok else failure, "plan_time": plan_time, "scale": 1.0, "fits_unscaled": True}
+
+
+def test_groups_and_summary():
+    recs = [_rec("a", 0, 0, 0, True), _rec("a", 0, 0, 1, False, "slip on lift"), _rec("a", 0, 1, 0, True), _rec("b", 90, 0, 0, False, "empty close", 3.0)]
+    g = group_success(recs)
+    assert g == {"a|yaw=0|elev=0": 0.5, "a|yaw=0|elev=1": 1.0, "b|yaw=90|elev=0": 0.0}
+    one_elev = group_success([r for r in recs if r["elevation_index"] == 0])
+    assert set(one_elev) == {"a|yaw=0", "b|yaw=90"}
+    s = summarize(recs)
+    assert s["success_rate"] == 0.5 and s["per_object"]["a"]["success_rate"] == pytest.approx(2 / 3)
+    assert s["failures"] == {"success": 2, "slip on lift": 1, "empty close": 1}
+    assert s["planning_time_s"]["mean"] == pytest.approx(1.5) and s["planning_time_s"]["max"] == 3.0
+
+
+def test_broken_objects_are_skipped_and_reported(tmp_path):
+    bad = tmp_path / "broken.obj"
+    bad.write_text("v nan nan nan\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    s = run_eval(_cfg(objects=f"cube,{bad}", trials=1, yaws=(0.0,)), tmp_path / "out", planner=TopDownPlanner(), workers=1, progress=False)
+    assert s["trials"] == 1 and set(s["per_object"]) == {"cube"}
+    assert str(bad) in s["meta"]["skipped_objects"]
+    assert "skipped" in (tmp_path / "out" / "summary.md").read_text()
