@@ -17,10 +17,12 @@ from shapegrasp.errors import ShapegraspError
 
 # Modules that contribute sub-commands, in the order they are listed in --help.
 COMMAND_MODULES = (
+    "shapegrasp.cli.demo_cmd",
     "shapegrasp.cli.gripper_cmd",
     "shapegrasp.cli.cloud_cmd",
     "shapegrasp.cli.plan_cmd",
     "shapegrasp.cli.sim_cmd",
+    "shapegrasp.cli.energy_cmd",
 )
 
 

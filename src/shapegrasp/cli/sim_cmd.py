@@ -48,6 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--gripper", default="franka", help="gripper name or description file (default franka)")
     v.add_argument("--objects", default="test", help="split (train, val, test) or comma-separated names/paths (default test)")
     v.add_argument("--method", default="as-icp", help="planner method; sim-topdown is the harness's own heuristic (default as-icp)")
+    v.add_argument("--planner-config", help="YAML file of planner options (as for `shapegrasp plan --config`)")
     v.add_argument("--view", choices=("full", "partial"), default="partial", help="cloud given to the planner (default partial)")
     v.add_argument("--trials", type=int, default=10, help="trials per group = object x yaw x elevation (default 10)")
     v.add_argument("--yaws", type=_float_list, default=(0.0, 90.0, 180.0, 270.0), help="object yaws, deg (default 0,90,180,270)")
@@ -176,10 +177,18 @@ def cmd_eval(args: argparse.Namespace) -> int:
     resolve_device(args.device)
     if args.workers is not None and args.workers < 1:
         raise ConfigError("--workers must be >= 1")
+    planner_config = ""
+    if args.planner_config:
+        import json
+
+        from shapegrasp.planners.config import config_to_dict, load_config
+
+        planner_config = json.dumps(config_to_dict(load_config(args.method, args.planner_config)), sort_keys=True)
     cfg = EvalConfig(
         gripper=args.gripper,
         objects=args.objects,
         method=args.method,
+        planner_config=planner_config,
         view=args.view,
         trials=args.trials,
         yaws=tuple(args.yaws),

@@ -61,6 +61,7 @@ class SGDICPConfig:
     standoff: float = 0.003  # the matched inner surface sits this far in front of the real one, m
     max_inner_points: int = 128  # inner-surface points per preshape (farthest-point subsample of S)
     max_grasps: int = 50  # ranked grasps returned (0: every collision-free particle)
+    clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
     init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=16, top_down=4))
 
 
@@ -92,6 +93,7 @@ class ASICPConfig:
     standoff: float = 0.003  # the matched inner surface sits this far in front of the real one, m
     max_inner_points: int = 128  # inner-surface points per preshape (farthest-point subsample of S)
     max_grasps: int = 50  # ranked grasps returned (0: every collision-free particle)
+    clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
     init: InitConfig = field(default_factory=InitConfig)
 
     @property

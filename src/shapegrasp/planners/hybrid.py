@@ -76,6 +76,7 @@ class HybridConfig:
     standoff: float = 0.003
     max_inner_points: int = 128
     max_grasps: int = 50
+    clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
     energy_only: bool = False  # the "energy" method: no ICP terms at all
     init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=100, top_down=6))
 
@@ -181,7 +182,7 @@ def _points_in_grasp(pb: Problem, theta: Tensor, preshape: Tensor, hulls) -> Ten
     return counts
 
 
-def _choose_preshapes(pb: Problem, theta: Tensor, key: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+def _choose_preshapes(pb: Problem, theta: Tensor, key: Tensor, margin: float = 0.0) -> tuple[Tensor, Tensor, Tensor]:
     """For each particle, the preshape with the lowest ``key (J, P)`` that is collision-free.
 
     Returns the chosen preshape (J,), its clearance (J,), and whether any preshape was free (J,).
@@ -196,7 +197,7 @@ def _choose_preshapes(pb: Problem, theta: Tensor, key: Tensor) -> tuple[Tensor, 
         if todo.numel() == 0:
             break
         pre = order[todo, rank]
-        c, ok = grasp_free(pb, theta[todo], pre)
+        c, ok = grasp_free(pb, theta[todo], pre, margin=margin)
         hit = todo[ok]
         chosen[hit] = pre[ok]
         clear[hit] = c[ok]
@@ -278,9 +279,9 @@ def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed:
     if energy_only:
         with torch.no_grad():
             e_all = torch.stack([ef.energy(theta, torch.full((J,), p, dtype=torch.long, device=device)) for p in range(P)], 1).to(theta.dtype)
-        chosen, clear, free = _choose_preshapes(pb, theta, e_all)
+        chosen, clear, free = _choose_preshapes(pb, theta, e_all, cfg.clearance_margin)
     else:
-        chosen, clear, free = _choose_preshapes(pb, theta, me_all)
+        chosen, clear, free = _choose_preshapes(pb, theta, me_all, cfg.clearance_margin)
     with torch.no_grad():
         energy = ef.energy(theta, chosen).to(theta.dtype)
     me = me_all.gather(1, chosen[:, None]).squeeze(1)

@@ -69,12 +69,19 @@ def matching_metrics(pb: Problem, theta: Tensor, w_com: float, w_ct: float) -> t
     return matching_error, com_distance, w_com * com_distance**2 + w_ct * matching_error
 
 
-def grasp_free(pb: Problem, theta: Tensor, preshape: Tensor, pregrasp: bool = True) -> tuple[Tensor, Tensor]:
+APPROACH_SAMPLES = 6  # poses tested along the approach, from the pre-grasp waypoint to the grasp
+
+
+def grasp_free(
+    pb: Problem, theta: Tensor, preshape: Tensor, pregrasp: bool = True, margin: float = 0.0
+) -> tuple[Tensor, Tensor]:
     """Exact freedom test of TCP-frame poses: ``(clearance (J,), free (J,))``.
 
-    Free means no point of C inside the hand, the hand above the table, and — with ``pregrasp``
-    — the same at the pre-grasp waypoint 15 cm back along the approach, where the execution
-    starts (a grasp whose waypoint is inside the table or the object cannot be reached).
+    Free means no point of C inside the hand and the hand above the table at the grasp pose
+    and — with ``pregrasp`` — all along the straight approach from the pre-grasp waypoint 15 cm
+    back along +z, which is how the grasp is executed (the harness, a real arm): a grasp whose
+    approach sweeps the hand through the observed object or the table cannot be reached.
+    ``clearance`` is the grasp pose's.
     """
     c = clearance(pb, theta, preshape)
     ok = c >= 0
@@ -83,16 +90,24 @@ def grasp_free(pb: Problem, theta: Tensor, preshape: Tensor, pregrasp: bool = Tr
         c = torch.minimum(c, z)
         ok = ok & (z >= 0)
     if pregrasp:
-        back = theta[:, :3] - PREGRASP_DISTANCE * Q.to_rotmat(theta[:, 3:])[:, :, 2]
-        th_back = torch.cat([back, theta[:, 3:]], dim=-1)
-        ok = ok & (clearance(pb, th_back, preshape) >= 0)
-        if pb.has_table:
-            ok = ok & (hand_min_z(pb, th_back, preshape) >= 0)
+        approach = Q.to_rotmat(theta[:, 3:])[:, :, 2]  # (J, 3)
+        for d in torch.linspace(PREGRASP_DISTANCE / (APPROACH_SAMPLES - 1), PREGRASP_DISTANCE, APPROACH_SAMPLES - 1).tolist():
+            th_d = torch.cat([theta[:, :3] - d * approach, theta[:, 3:]], dim=-1)
+            ok = ok & (clearance(pb, th_d, preshape) >= margin)
+            if pb.has_table:
+                ok = ok & (hand_min_z(pb, th_d, preshape) >= 0)
     return c, ok
 
 
 def free_in_order(
-    pb: Problem, theta: Tensor, preshape: Tensor, order: Tensor, limit: int | None, pregrasp: bool = True, chunk: int = 64
+    pb: Problem,
+    theta: Tensor,
+    preshape: Tensor,
+    order: Tensor,
+    limit: int | None,
+    pregrasp: bool = True,
+    margin: float = 0.0,
+    chunk: int = 64,
 ) -> tuple[Tensor, Tensor, Tensor, int]:
     """Test candidates in ``order`` a chunk at a time until ``limit`` free ones are found.
 
@@ -106,7 +121,7 @@ def free_in_order(
     checked = 0
     for s in range(0, len(order), chunk):
         idx = order[s : s + chunk]
-        c, ok = grasp_free(pb, theta[idx], preshape[idx], pregrasp)
+        c, ok = grasp_free(pb, theta[idx], preshape[idx], pregrasp, margin)
         clear[idx] = c
         free[idx] = ok
         checked += len(idx)
@@ -116,7 +131,7 @@ def free_in_order(
 
 
 def rank_particles(
-    pb: Problem, theta: Tensor, w_com: float, w_ct: float, max_grasps: int | None, pregrasp: bool = True
+    pb: Problem, theta: Tensor, w_com: float, w_ct: float, max_grasps: int | None, pregrasp: bool = True, margin: float = 0.0
 ) -> tuple[Tensor, Evaluation, int]:
     """Collision-free particles in increasing loss, at most ``max_grasps`` of them.
 
@@ -129,7 +144,7 @@ def rank_particles(
     """
     me, cd, loss = matching_metrics(pb, theta, w_com, w_ct)
     by_loss = torch.argsort(loss, stable=True)
-    order, clear, free, checked = free_in_order(pb, theta, pb.preshape, by_loss, max_grasps, pregrasp)
+    order, clear, free, checked = free_in_order(pb, theta, pb.preshape, by_loss, max_grasps, pregrasp, margin)
     return order, Evaluation(loss, me, cd, clear, free), checked
 
 

@@ -50,7 +50,7 @@ def plan_sgd_icp(planning_input, gripper, cfg: SGDICPConfig, device: torch.devic
 def finish(method, pb, theta, converged, cfg, planning_input, times, hist, energy=None, extra_stats=None) -> PlanResult:
     """Rank the particles (lowest loss first among the collision-free ones) and package them."""
     t0, t1, t2 = times
-    order, ev, checked = rank_particles(pb, theta, cfg.w_com, cfg.w_ct, cfg.max_grasps)
+    order, ev, checked = rank_particles(pb, theta, cfg.w_com, cfg.w_ct, cfg.max_grasps, margin=cfg.clearance_margin)
     score = -ev.loss
     grasps = to_grasps(pb, theta, order, ev, score, planning_input.T_cloud_plan, energy=energy)
     t3 = time.perf_counter()

@@ -70,6 +70,7 @@ class EvalConfig:
     gripper: str = "franka"  # built-in name or description file
     objects: str = "test"  # split name or comma-separated names/paths
     method: str = "as-icp"  # planner method name (recorded; "sim-topdown" = harness heuristic)
+    planner_config: str = ""  # JSON object of planner options overriding the method's defaults
     view: str = "partial"  # "partial" (ray-cast depth view) | "full" (whole surface)
     trials: int = 10  # trials per group (object × yaw × elevation)
     yaws: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0)  # deg, object orientations about z
@@ -152,22 +153,24 @@ class LibraryPlanner:
 
     method: str  # planner method name for shapegrasp.planners.plan
     device: str = "cpu"  # torch device
+    config: str = ""  # JSON object of planner options (empty: the method's defaults)
 
     def __call__(self, points: np.ndarray, viewpoint: np.ndarray, gripper, seed: int):
-        from shapegrasp.io.prepare import prepare  # lazily: written alongside the harness
+        from shapegrasp.io.prepare import prepare
         from shapegrasp.planners import plan
 
         planning_input = prepare(points, table="z0", viewpoint=viewpoint)
-        return plan(planning_input, gripper, method=self.method, seed=seed, device=self.device)
+        cfg = json.loads(self.config) if self.config else None
+        return plan(planning_input, gripper, method=self.method, config=cfg, seed=seed, device=self.device)
 
 
-def make_planner(method: str, device: str = "cpu") -> Planner:
+def make_planner(method: str, device: str = "cpu", config: str = "") -> Planner:
     """The planner for a method name (``sim-topdown`` is the harness's own heuristic)."""
     if method == "sim-topdown":
         from shapegrasp.sim.baseline import TopDownPlanner
 
         return TopDownPlanner()
-    return LibraryPlanner(method=method, device=device)
+    return LibraryPlanner(method=method, device=device, config=config)
 
 
 def _grasps_of(result) -> list:
@@ -435,7 +438,7 @@ def run_eval(
         except ShapegraspError as e:
             skipped[name] = str(e)
     runnable = [o for o in objects if o not in skipped]
-    planner = planner if planner is not None else make_planner(config.method, config.device)
+    planner = planner if planner is not None else make_planner(config.method, config.device, config.planner_config)
     from shapegrasp.grippers import load_gripper
 
     load_gripper(config.gripper)  # fail here, not in every worker, on a bad gripper (and build its cache once)

@@ -7,8 +7,9 @@ One trial executes one grasp on an object resting on the table:
    (+z of the grasp frame); if it touches the table or the object there the trial fails with
    "collision on approach";
 3. **approach** along +z to the grasp pose (minimum-jerk profile); the hand lagging behind its
-   command (blocked), the hand pressing into the table, or the object being pushed away fail with
-   "collision on approach";
+   command (blocked) or pressing into the table fails with "collision on approach" at once; an
+   object pushed more than ``approach_push`` / ``approach_push_angle`` is recorded, and if the
+   trial then fails for any later reason the failure is attributed to the approach;
 4. **close**: the actuator targets ramp to ``actuation.closed`` (driven joints without a closed
    value hold the preshape); no finger touching the object afterwards is an "empty close";
 5. **lift** 20 cm and **hold** 5 s (thesis: "lift and hold the object for 5 seconds"); losing the
@@ -63,8 +64,8 @@ class TrialConfig:
     approach_lag: float = 0.01  # m, hand behind its command by more than this: blocked
     approach_lag_angle: float = 5.0  # deg, hand rotated off its command by more than this: blocked
     approach_table_penetration: float = 0.003  # m, hand pressed deeper into the table: collision
-    approach_push: float = 0.02  # m, object moved more than this during the approach: collision
-    approach_push_angle: float = 15.0  # deg, object turned more than this during the approach: collision
+    approach_push: float = 0.02  # m, object moved more than this during the approach: a failure is blamed on the approach
+    approach_push_angle: float = 15.0  # deg, object turned more than this during the approach: likewise
     held_min_rise: float = 0.5  # fraction of lift_height the object must have risen to count as held
     closed_tolerance: float = 0.05  # fraction of a joint's range: finger "at its closed limit" within this
     check_interval: float = 0.02  # s between failure checks
@@ -286,8 +287,10 @@ def run_trial(
             if hit and depth > cfg.approach_table_penetration:
                 raise _Abort("collision on approach", f"hand pressed {depth * 1000:.1f} mm into the table")
             dp, da = shift()
-            if dp > cfg.approach_push or da > cfg.approach_push_angle:
-                raise _Abort("collision on approach", f"object pushed {dp * 1000:.0f} mm / {da:.0f} deg during the approach")
+            # Brushing the object on the way in is recorded, not fatal: the physics decides
+            # whether the grasp still holds; a failed trial after a hard push is attributed to it.
+            if (dp > cfg.approach_push or da > cfg.approach_push_angle) and "push" not in state:
+                state["push"] = f"object pushed {dp * 1000:.0f} mm / {da:.0f} deg during the approach"
 
         r.run(cfg.approach_time, target_fn=approach_target, check_fn=approach_check)
         r.run(cfg.pause_before_close, check_fn=approach_check)
@@ -363,6 +366,9 @@ def run_trial(
         res.failure = a.reason
         res.detail = a.detail
         res.phase = PHASES[r.phase_id]
+        if "push" in state and a.reason in ("empty close", "slip on lift", "drop on shake"):
+            res.failure = "collision on approach"
+            res.detail = f"{state['push']}, then {a.reason}: {a.detail}"
     except mujoco.FatalError as e:  # pragma: no cover - MuJoCo errors out only on broken states
         res.failure = "unstable simulation"
         res.detail = f"MuJoCo error: {str(e).splitlines()[0] if str(e) else type(e).__name__}"

@@ -1,0 +1,157 @@
+"""``shapegrasp datagen``, ``shapegrasp train`` and ``shapegrasp energy-map`` (thesis chapter 5)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from shapegrasp.cli.common import add_device, resolve_device
+from shapegrasp.errors import ConfigError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    d = sub.add_parser(
+        "datagen",
+        help="render views, plan AS-ICP grasps and label them in the harness (HDF5, resumable)",
+        description="Training data for the energy model (§5.3.1). A killed run resumes where it stopped.",
+    )
+    d.add_argument("--gripper", default="franka")
+    d.add_argument("--objects", default="train", help="split name (train|val|test) or comma-separated object names")
+    d.add_argument("--out", required=True, help="HDF5 file (created or resumed)")
+    d.add_argument("--grasps-per-view", type=int, default=30)
+    d.add_argument("--max-objects", type=int, help="only the first N objects of the list")
+    d.add_argument("--elevations", type=float, nargs="+", default=[20.0, 50.0], help="camera elevations, degrees")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    d.add_argument("--ray", metavar="ADDRESS", help="run the views as Ray tasks on this cluster (e.g. 127.0.0.1:6379)")
+    d.add_argument("--limit", type=int, help="stop after this many new views (for sittings)")
+    d.set_defaults(func=cmd_datagen)
+
+    t = sub.add_parser("train", help="train the energy model on a datagen file")
+    t.add_argument("--data", required=True, nargs="+", help="datagen HDF5 file(s)")
+    t.add_argument("--out", required=True, help="output model folder")
+    t.add_argument("--scheme", default="group", choices=["raw", "balanced", "localized", "group"], help="data processing (§5.4.1)")
+    t.add_argument("--variant", default="pose", choices=["pose", "posed"], help="pose into the MLP (fast) or posed gripper cloud (thesis)")
+    t.add_argument("--epochs", type=int, default=25)
+    t.add_argument("--batch-size", type=int, default=64)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--positives-per-group", type=int, default=24)
+    t.add_argument("--objects", help="restrict to these objects (split name or comma-separated)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--gripper", help="gripper the data is for (default: the one recorded in the file)")
+    add_device(t)
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("energy-map", help="draw the energy over a slice of poses around an object (Figure 5.3)")
+    e.add_argument("--cloud", help="point cloud file (z-up, table at z=0 unless --table auto); default: a bundled view")
+    e.add_argument("--object", help="render a partial view of this object in the harness instead")
+    e.add_argument("--gripper", default="franka")
+    e.add_argument("--model", help="energy model folder (default: the shipped one)")
+    e.add_argument("--table", default="z0", help="auto, none or z0 (default z0)")
+    e.add_argument("--height", type=float, help="TCP height above the table of the top-down slice, m (default: the CoM's)")
+    e.add_argument("--extent", type=float, default=0.12, help="half width of the x-y slice, m")
+    e.add_argument("--resolution", type=int, default=61)
+    e.add_argument("--preshape", type=int, default=0, help="preshape index of the gripper cloud")
+    e.add_argument("--yaw", type=float, default=0.0, help="gripper yaw about the vertical, degrees")
+    e.add_argument("--png", required=True)
+    e.add_argument("--json", help="also write the grid of energies")
+    add_device(e)
+    e.set_defaults(func=cmd_energy_map)
+
+
+def cmd_datagen(args: argparse.Namespace) -> int:
+    from shapegrasp.data.objects import resolve_objects
+    from shapegrasp.energy.datagen import DatagenConfig, generate
+
+    objects = resolve_objects(args.objects)
+    if args.max_objects:
+        objects = objects[: args.max_objects]
+    cfg = DatagenConfig(gripper=args.gripper, elevations=tuple(args.elevations), grasps_per_view=args.grasps_per_view, seed=args.seed)
+    summary = generate(cfg, objects, args.out, workers=args.workers, ray_address=args.ray, limit=args.limit)
+    print(
+        f"{args.out}: {summary['views']} views of {summary['objects']} objects, {summary['grasps']} labelled grasps "
+        f"({summary['successes']} successful); {summary['new_views']} new views in {summary['seconds']:.0f} s"
+    )
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from shapegrasp.energy.data import PairConfig, load_views
+    from shapegrasp.energy.model import EnergyModelConfig
+    from shapegrasp.energy.train import TrainConfig, train
+    from shapegrasp.grippers import load_gripper
+
+    only = None
+    if args.objects:
+        from shapegrasp.data.objects import resolve_objects
+
+        only = {o.replace("/", "__") for o in resolve_objects(args.objects)}
+    views, grippers = [], set()
+    for path in args.data:
+        v, meta = load_views(path, only)
+        views += v
+        grippers.add(meta.get("config", {}).get("gripper", "franka"))
+    if not views:
+        raise ConfigError("no complete views in the data (or none of the requested objects)")
+    if len(grippers) > 1 and not args.gripper:
+        raise ConfigError(f"the data files were made for different grippers {sorted(grippers)}; pass --gripper")
+    gripper = load_gripper(args.gripper or grippers.pop())
+    cfg = TrainConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        pairs=PairConfig(scheme=args.scheme, positives_per_group=args.positives_per_group),
+        model=EnergyModelConfig(variant=args.variant),
+    )
+    n_grasps = sum(len(v.success) for v in views)
+    n_pos = sum(int(v.success.sum()) for v in views)
+    summary = {"files": [str(p) for p in args.data], "views": len(views), "grasps": n_grasps, "successes": n_pos,
+               "objects": len({v.object for v in views}), "scheme": args.scheme}
+    model, history = train(views, gripper, cfg, args.out, device=resolve_device(args.device), data_summary=summary)
+    last = history[-1]
+    print(
+        f"trained {args.variant} model on {len(views)} views ({n_pos} of {n_grasps} grasps successful), scheme {args.scheme}: "
+        f"final train loss {last['train_loss']:.3f}, validation loss {last['val_loss']:.3f}, energy gap {last['val_gap']:.3f}"
+    )
+    print(f"wrote {args.out}/model.safetensors, config.json, log.csv, training.png")
+    return 0
+
+
+def cmd_energy_map(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from shapegrasp.energy.energy_map import draw_energy_map, energy_slice
+    from shapegrasp.io.prepare import prepare
+
+    if args.object:
+        from shapegrasp.grippers import load_gripper
+        from shapegrasp.sim.camera import CameraConfig, render_depth
+        from shapegrasp.sim.eval import prepare_object
+        from shapegrasp.sim.scene import Scene
+
+        g = load_gripper(args.gripper)
+        obj, _, _ = prepare_object(args.object, g)
+        scene = Scene(obj, g)
+        scene.reset(0.0)
+        view = render_depth(scene, CameraConfig(), seed=0)
+        points, viewpoint, title = view.points, view.camera_position, args.object
+    elif args.cloud:
+        from shapegrasp.io.clouds import read_cloud
+
+        points, viewpoint, title = read_cloud(args.cloud), None, Path(args.cloud).name
+    else:
+        from shapegrasp.data.bundled import bundled_cloud
+
+        points, viewpoint, title = bundled_cloud()
+    inp = prepare(np.asarray(points), table=args.table, viewpoint=viewpoint)
+    grid = energy_slice(
+        inp, args.gripper, model=args.model, height=args.height, extent=args.extent, resolution=args.resolution,
+        preshape=args.preshape, yaw_deg=args.yaw, device=resolve_device(args.device),
+    )
+    draw_energy_map(inp, grid, args.png, title=f"energy, top-down slice: {title}")
+    print(f"energy range {grid['energy'].min():.3f} .. {grid['energy'].max():.3f} at TCP height {grid['height']:.3f} m; wrote {args.png}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in grid.items()}))
+    return 0

@@ -1,0 +1,100 @@
+"""Data generation: the HDF5 layout, resume after a kill, and a real local Ray cluster."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from shapegrasp.energy.data import load_views
+from shapegrasp.energy.datagen import DatagenConfig, generate
+
+# one object, two yaws, one elevation, few grasps and particles: seconds per view
+CFG = DatagenConfig(
+    yaws=(0.0, 90.0), elevations=(35.0,), grasps_per_view=3,
+    planner_config={"svgd_iterations": 5, "sgd_iterations": 8, "init": {"per_preshape": 8, "top_down": 2}},
+)
+OBJECTS = ["cube"]
+
+
+def test_generate_writes_complete_views_and_resumes(tmp_path):
+    out = tmp_path / "d.h5"
+    s1 = generate(CFG, OBJECTS, out, workers=1, progress=False, limit=1)
+    assert s1["views"] == 1 and s1["new_views"] == 1
+    with h5py.File(out, "r") as f:
+        (og,) = list(f["views"])
+        (vk,) = list(f["views"][og])
+        g = f["views"][og][vk]
+        assert g.attrs["complete"] and g["cloud"].shape[1] == 3 and g["object_points"].shape[0] > 0
+        assert g["grasps/pose"].shape == (g.attrs["n_grasps"], 7)
+        assert g["labels/success"].shape == (g.attrs["n_grasps"],)
+        first = g["grasps/pose"][()].copy()
+    # a kill while a view was being written leaves a group without the complete mark
+    with h5py.File(out, "a") as f:
+        broken = f["views"][og].create_group("yaw90_elev0")
+        broken.create_dataset("cloud", data=np.zeros((3, 3)))
+    s2 = generate(CFG, OBJECTS, out, workers=1, progress=False)
+    assert s2["views"] == 2 and s2["new_views"] == 1  # only the missing view was redone
+    with h5py.File(out, "r") as f:
+        assert set(f["views"][og]) == {"yaw0_elev0", "yaw90_elev0"}
+        assert np.array_equal(f["views"][og]["yaw0_elev0"]["grasps/pose"][()], first)  # nothing finished was touched
+    s3 = generate(CFG, OBJECTS, out, workers=1, progress=False)
+    assert s3["new_views"] == 0 and s3["views"] == 2
+    views, meta = load_views(out)
+    assert len(views) == 2 and meta["config"]["grasps_per_view"] == 3
+
+
+def test_resuming_with_other_settings_is_refused(tmp_path):
+    from shapegrasp.errors import ConfigError
+
+    out = tmp_path / "d.h5"
+    generate(CFG, OBJECTS, out, workers=1, progress=False, limit=1)
+    other = DatagenConfig(**{**CFG.__dict__, "grasps_per_view": 4})
+    with pytest.raises(ConfigError, match="other settings"):
+        generate(other, OBJECTS, out, workers=1, progress=False)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.skipif(shutil.which("ray") is None and not (sys.prefix and shutil.which("ray", path=f"{sys.prefix}/bin")), reason="ray not installed")
+def test_a_small_job_through_a_real_local_ray_head(tmp_path):
+    import os
+    import secrets
+
+    ray_bin = shutil.which("ray", path=f"{sys.prefix}/bin") or shutil.which("ray")
+    port = _free_port()
+    import tempfile
+
+    env_tmp = tempfile.mkdtemp(prefix="sgray", dir="/tmp")  # short: Ray's unix sockets live here
+    # Ray >= 2.61 authenticates every cluster with a shared token: give head and client the same one
+    env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(16)}
+    start = subprocess.run(
+        [ray_bin, "start", "--head", f"--port={port}", "--node-ip-address=127.0.0.1", "--num-cpus=1",
+         "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={env_tmp}"],
+        capture_output=True, text=True, timeout=180, env=env,
+    )
+    assert start.returncode == 0, start.stderr[-2000:]
+    try:
+        out = tmp_path / "ray.h5"
+        code = (
+            "from shapegrasp.energy.datagen import DatagenConfig, generate\n"
+            f"cfg = DatagenConfig(yaws=(0.0,), elevations=(35.0,), grasps_per_view=2, planner_config={CFG.planner_config!r})\n"
+            f"s = generate(cfg, ['cube'], {str(out)!r}, ray_address='127.0.0.1:{port}', progress=False)\n"
+            "print(s['views'], s['grasps'])\n"
+        )
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        views, grasps = proc.stdout.strip().splitlines()[-1].split()
+        assert views == "1" and int(grasps) >= 1
+    finally:
+        subprocess.run([ray_bin, "stop", "--force"], capture_output=True, timeout=120, env=env)
+        shutil.rmtree(env_tmp, ignore_errors=True)
