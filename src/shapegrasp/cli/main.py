@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "shapegrasp.cli.plan_cmd",
     "shapegrasp.cli.sim_cmd",
     "shapegrasp.cli.energy_cmd",
+    "shapegrasp.cli.compare_cmd",
 )
 
 

@@ -36,10 +36,10 @@ class EnergyModelConfig:
     """Architecture of the energy model (defaults from §5.3.2)."""
 
     variant: str = "pose"  # "pose" (encode once, pose into the MLP) or "posed" (thesis: encode the posed gripper cloud)
-    conv_widths: tuple[int, ...] = (64, 64, 128, 256, 512)  # the five 1x1 convolutions of each encoder
+    conv_widths: tuple[int, ...] = (64, 64, 128, 128, 256)  # the five 1x1 convolutions of each encoder (see docs/ENERGY.md)
     feature_dim: int = 64  # encoder output (FC + LayerNorm + ReLU)
     mlp_widths: tuple[int, ...] = (256, 256, 128)  # three FC layers with batch norm and ReLU
-    object_points: int = 512  # points of the object cloud fed to the encoder
+    object_points: int = 256  # points of the object cloud fed to the encoder
     gripper_points: int = 128  # points of the gripper cloud fed to the encoder
     length_scale: float = 0.1  # metres per network unit
 

@@ -106,7 +106,7 @@ def svgd_update(pb: Problem, theta: Tensor, grad: Tensor, gamma: float, cfg: ASI
 
 def plan_as_icp(planning_input, gripper, cfg: ASICPConfig, device: torch.device, seed: int) -> PlanResult:
     t0 = time.perf_counter()
-    pb = build_problem(planning_input, gripper, cfg.init, cfg.collision_points, device, seed, standoff=cfg.standoff, max_inner=cfg.max_inner_points)
+    pb = build_problem(planning_input, gripper, cfg.init, cfg.collision_points, device, seed, standoff=cfg.standoff, max_inner=cfg.max_inner_points, occlusion_depth=cfg.occlusion_depth)
     t1 = time.perf_counter()
     total = cfg.iterations
     ramp = max(cfg.batch_fraction * total, 1.0)

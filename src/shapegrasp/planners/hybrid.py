@@ -77,6 +77,7 @@ class HybridConfig:
     max_inner_points: int = 128
     max_grasps: int = 50
     clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
+    occlusion_depth: float = 0.0  # assume material this far behind each seen point along its camera ray, m
     energy_only: bool = False  # the "energy" method: no ICP terms at all
     init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=100, top_down=6))
 
@@ -220,7 +221,7 @@ def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed:
     t0 = time.perf_counter()
     model, model_cfg, load_s = load_energy_model(cfg.model, gripper.name, device)
     t_load = time.perf_counter()
-    pb = build_problem(planning_input, gripper, cfg.init, cfg.collision_points, device, seed, standoff=cfg.standoff, max_inner=cfg.max_inner_points)
+    pb = build_problem(planning_input, gripper, cfg.init, cfg.collision_points, device, seed, standoff=cfg.standoff, max_inner=cfg.max_inner_points, occlusion_depth=cfg.occlusion_depth)
     if not 0 <= cfg.reference_preshape < pb.P:
         raise CheckpointError(f"reference_preshape {cfg.reference_preshape} is not a preshape of {gripper.name}")
     n = pb.n

@@ -20,7 +20,7 @@ from shapegrasp.grippers.gripper import Gripper
 from shapegrasp.planners.config import InitConfig
 from shapegrasp.planners.matching import ObjectField, StackedField
 
-__all__ = ["Problem", "build_problem", "initial_tcp_poses", "facing_direction"]
+__all__ = ["Problem", "build_problem", "initial_tcp_poses", "facing_direction", "shadow_points"]
 
 
 @dataclass
@@ -105,6 +105,21 @@ def initial_tcp_poses(
     )
 
 
+def shadow_points(points: np.ndarray, viewpoint: np.ndarray, depth: float, step: float) -> np.ndarray:
+    """Points continuing each observed point ``depth`` metres further along its camera ray.
+
+    A depth sensor sees only the near surface; material is certainly there at the observed
+    points and plausibly just behind them. Samples every ``step`` metres, voxel-thinned.
+    """
+    from shapegrasp.geometry.cloud import voxel_downsample
+
+    rays = points - viewpoint
+    rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-9)
+    offs = np.arange(step, depth + 1e-9, step)
+    behind = (points[None] + offs[:, None, None] * rays[None]).reshape(-1, 3)
+    return voxel_downsample(behind, step)[0]
+
+
 def build_problem(
     planning_input,
     gripper: Gripper,
@@ -115,12 +130,17 @@ def build_problem(
     dtype: torch.dtype = torch.float32,
     standoff: float = 0.0,
     max_inner: int | None = None,
+    occlusion_depth: float = 0.0,
 ) -> Problem:
     """Move the inputs to ``device`` and set up the particles.
 
     ``standoff`` (m) moves the matched copy of S out along its normals, so that matching it onto
     the object leaves that much room between the real surfaces; the collision test, which only
     ever sees the hand's true SDF, then stops flagging poses that merely touch the object.
+
+    ``occlusion_depth`` (m): with a known viewpoint, every object point also stands for material
+    up to this far behind it along its camera ray (:func:`shadow_points`), which the collision
+    tests then avoid — a partial view says nothing about what hides behind the visible surface.
     """
     gen = torch.Generator(device="cpu").manual_seed(int(seed))
     gt = gripper.tensors(device, dtype, max_inner)
@@ -145,6 +165,12 @@ def build_problem(
     # In-loop collision points: with a table, the plane itself is tested analytically against
     # the hand's extreme points, so the points above it are enough. Each iteration draws a fresh
     # subset (a mini-batch for the collision test); the final check uses all of C.
+    viewpoint = getattr(planning_input, "viewpoint", None)
+    if occlusion_depth > 0 and viewpoint is not None:
+        shadow = shadow_points(R_np, np.asarray(viewpoint, dtype=np.float64), occlusion_depth, planning_input.voxel)
+        if planning_input.has_table:
+            shadow = shadow[shadow[:, 2] > 0.0]
+        C_np = np.concatenate([C_np, shadow])
     pool = C_np[C_np[:, 2] > 0.002] if planning_input.has_table else C_np
     if len(pool) == 0:
         pool = C_np

@@ -92,10 +92,14 @@ def grasp_free(
     if pregrasp:
         approach = Q.to_rotmat(theta[:, 3:])[:, :, 2]  # (J, 3)
         for d in torch.linspace(PREGRASP_DISTANCE / (APPROACH_SAMPLES - 1), PREGRASP_DISTANCE, APPROACH_SAMPLES - 1).tolist():
-            th_d = torch.cat([theta[:, :3] - d * approach, theta[:, 3:]], dim=-1)
-            ok = ok & (clearance(pb, th_d, preshape) >= margin)
+            live = ok.nonzero().squeeze(-1)  # only poses still free need the next sample
+            if live.numel() == 0:
+                break
+            th_d = torch.cat([theta[live, :3] - d * approach[live], theta[live, 3:]], dim=-1)
+            good = clearance(pb, th_d, preshape[live]) >= margin
             if pb.has_table:
-                ok = ok & (hand_min_z(pb, th_d, preshape) >= 0)
+                good = good & (hand_min_z(pb, th_d, preshape[live]) >= 0)
+            ok[live] = good
     return c, ok
 
 

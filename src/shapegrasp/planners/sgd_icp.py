@@ -24,7 +24,7 @@ __all__ = ["plan_sgd_icp"]
 
 def plan_sgd_icp(planning_input, gripper, cfg: SGDICPConfig, device: torch.device, seed: int) -> PlanResult:
     t0 = time.perf_counter()
-    pb = build_problem(planning_input, gripper, cfg.init, cfg.collision_points, device, seed, standoff=cfg.standoff, max_inner=cfg.max_inner_points)
+    pb = build_problem(planning_input, gripper, cfg.init, cfg.collision_points, device, seed, standoff=cfg.standoff, max_inner=cfg.max_inner_points, occlusion_depth=cfg.occlusion_depth)
     t1 = time.perf_counter()
     hist = History()
     theta, converged = run_sgd(
