@@ -76,7 +76,7 @@ def main() -> int:
     from shapegrasp.io.prepare import prepare
 
     pts, cam = partial_view()
-    inp = prepare(pts, table="z0", viewpoint=cam)
+    inp = prepare(pts, table="z0", viewpoint=cam, max_scene_points=1500)
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
           f"{args.threads} threads, device {args.device}")
     print(f"# command: python {' '.join(sys.argv)}")
@@ -86,13 +86,18 @@ def main() -> int:
         ("kg3", "sgd-icp", {"init": {"per_preshape": 16, "top_down": 4}}, "3 x 16, 50 SGD"),
         ("barrett", "as-icp", {"init": {"per_preshape": 30, "top_down": 6}}, "2 x 30, 15 SVGD + 25 SGD"),
         ("franka", "sgd-icp", {"init": {"per_preshape": 16, "top_down": 4}}, "10 x 16, 50 SGD"),
+        ("franka", "hybrid", {}, "100, 40 SVGD+Adam, shipped pose model"),
+        ("franka", "energy", {}, "100, 40 SVGD+Adam, energy only"),
+        ("franka", "antipodal", {}, "GPD-style sampling"),
+        ("franka", "random", {}, "500 random poses"),
     ]
     print("| gripper | method | particles | median total (s) | median optimise (s) | per iteration (ms) | grasps |")
     print("|---|---|---|---|---|---|---|")
     for gripper, method, cfg, label in cases:
         total, opt, res = timed_plans(inp, gripper, method, cfg, args.runs, args.device)
-        iters = res.config.get("iterations") or (res.config["svgd_iterations"] + res.config["sgd_iterations"])
-        print(f"| {gripper} | {method} | {label} | {total:.3f} | {opt:.3f} | {1000 * opt / iters:.2f} | {len(res.grasps)} |")
+        iters = res.config.get("iterations") or (res.config.get("svgd_iterations", 0) + res.config.get("sgd_iterations", 0))
+        per_it = f"{1000 * opt / iters:.2f}" if iters else "-"
+        print(f"| {gripper} | {method} | {label} | {total:.3f} | {opt:.3f} | {per_it} | {len(res.grasps)} |")
     if args.scaling:
         print()
         print("| particles (franka as-icp) | median total (s) | per iteration (ms) | per particle-iteration (us) |")

@@ -53,7 +53,7 @@ def main() -> int:
         gen = torch.Generator().manual_seed(0)
         lo = torch.tensor(t.sdf_grid.origin)
         hi = torch.tensor(t.sdf_grid.upper)
-        pts = lo + (hi - lo) * torch.rand(args.points, 3, generator=gen)
+        pts = (lo + (hi - lo) * torch.rand(args.points, 3, generator=gen, dtype=torch.float64)).float()
         pre = torch.randint(0, len(g.preshapes), (args.points,), generator=gen)
         rates = []
         for fn in (field.lookup, field.trilinear):

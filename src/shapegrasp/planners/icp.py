@@ -38,11 +38,11 @@ class History:
     converged: list[int] = field(default_factory=list)
 
 
-def hand_min_z(pb: Problem, theta: Tensor, preshape: Tensor | None = None) -> Tensor:
+def hand_min_z(pb: Problem, theta: Tensor, preshape: Tensor | None = None, R: Tensor | None = None) -> Tensor:
     """Lowest z of each particle's hand (its convex-hull vertices), m."""
     pre = pb.preshape if preshape is None else preshape
     # only the z row of R matters: z = r₃ · v + t_z
-    r3 = Q.to_rotmat(theta[:, 3:])[:, 2, :]  # (J, 3)
+    r3 = (Q.to_rotmat(theta[:, 3:]) if R is None else R)[:, 2, :]  # (J, 3)
     z = torch.baddbmm(theta[:, 2:3, None], pb.hull_tcp[pre], r3[:, :, None]).squeeze(-1)  # (J, Nh)
     return z.min(dim=1).values
 
@@ -62,13 +62,14 @@ def evaluate(
         keep = torch.rand(w.shape, generator=pb.generator).to(pb.device) < batch_fraction
         mb = w * keep
         w = torch.where(mb.sum(1, keepdim=True) > 0, mb, w)  # never an empty batch
-    loss, loss_ct, grad = matching_loss_and_grad(theta, S, w, pb.field, pb.com, w_com, w_ct)
+    R = Q.to_rotmat(theta[:, 3:])  # (J, 3, 3), shared by every term below
+    loss, loss_ct, grad = matching_loss_and_grad(theta, S, w, pb.field, pb.com, w_com, w_ct, R)
     near = (theta[:, :3] - pb.com).norm(dim=-1) < pb.obj_radius + pb.hand_radius[pb.preshape] + 0.01
-    col = collide(theta, pb.preshape, pb.tcp, pb.collision_batch(), pb.sdf, pb.nn, pb.S_grip, active=near, margin=margin)
+    col = collide(theta, pb.preshape, pb.tcp, pb.collision_batch(), pb.sdf, pb.nn, pb.S_grip, active=near, margin=margin, R_all=R)
     colliding = col.colliding
     grad = torch.where(colliding[:, None], col.grad, grad)
     if pb.has_table:
-        min_z = hand_min_z(pb, theta)
+        min_z = hand_min_z(pb, theta, R=R)
         below = min_z < 0
         # The table is a known plane: a hand below it collides, and its gradient points straight
         # down by the depth, so the update lifts it out (the thesis finds the same from the

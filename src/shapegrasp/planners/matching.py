@@ -178,9 +178,9 @@ class StackedField:
 # losses and gradients
 
 
-def transform(theta: Float[Tensor, "J 7"], points: Float[Tensor, "J N 3"]) -> Float[Tensor, "J N 3"]:
-    """``R(q) p + t`` per particle."""
-    R = Q.to_rotmat(theta[:, 3:])
+def transform(theta: Float[Tensor, "J 7"], points: Float[Tensor, "J N 3"], R: Tensor | None = None) -> Float[Tensor, "J N 3"]:
+    """``R(q) p + t`` per particle (``R (J, 3, 3)`` when already computed)."""
+    R = Q.to_rotmat(theta[:, 3:]) if R is None else R
     return torch.baddbmm(theta[:, None, :3], points, R.transpose(1, 2))
 
 
@@ -213,6 +213,7 @@ def matching_loss_and_grad(
     com: Float[Tensor, "3"],
     w_com: float,
     w_ct: float,
+    R: Tensor | None = None,
 ) -> tuple[Float[Tensor, "J"], Float[Tensor, "J"], Float[Tensor, "J 7"]]:
     """``L = w_com L_com + w_ct L_ct`` (eq. 3.2 / 4.2) and the gradient of ``½ L`` (eqs. 3.5-3.6).
 
@@ -222,7 +223,7 @@ def matching_loss_and_grad(
     Returns:
         total loss ``(J,)``, contact loss ``L_ct (J,)``, gradient ``(J, 7)``.
     """
-    Sw = transform(theta, S)  # (J, N, 3) in the object frame
+    Sw = transform(theta, S, R)  # (J, N, 3) in the object frame
     r = field.nearest(Sw)  # (J, N, 3) closest object points
     e = Sw - r
     wn = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
@@ -258,6 +259,7 @@ def collide(
     S: Float[Tensor, "P Ns 3"],
     active: Bool[Tensor, "J"] | None = None,
     margin: float = 0.0,
+    R_all: Tensor | None = None,
 ) -> CollisionResult:
     """Collision test of each particle's hand against ``points_obj`` with the preshape SDFs.
 
@@ -280,7 +282,7 @@ def collide(
     if idx.numel() == 0:
         return CollisionResult(colliding, grad, loss, depth)
     th = theta[idx]
-    R = Q.to_rotmat(th[:, 3:])  # (A, 3, 3)
+    R = Q.to_rotmat(th[:, 3:]) if R_all is None else R_all[idx]  # (A, 3, 3)
     pre = preshape[idx]
     # object points in the TCP frame, then the gripper frame: p_grip = Rᵀ (p − t) + tcp
     local = torch.baddbmm((tcp[pre] - (th[:, None, :3] @ R).squeeze(1)).unsqueeze(1), points_obj.expand(len(idx), -1, -1), R)
@@ -297,7 +299,7 @@ def collide(
     s_idx = nn.lookup(p_grip, pre[a_col]).long()
     s_local = S[pre[a_col], s_idx] - tcp[pre[a_col]]  # (K, 3) in the TCP frame
     th_k = th[a_col]
-    s_world = (Q.to_rotmat(th_k[:, 3:]) @ s_local.unsqueeze(-1)).squeeze(-1) + th_k[:, :3]
+    s_world = (R[a_col] @ s_local.unsqueeze(-1)).squeeze(-1) + th_k[:, :3]
     e = s_world - points_obj[m_col]  # pairs (s', r_col)
     n_col = hit.sum(1).clamp_min(1).to(dt)  # (A,)
     w = 1.0 / n_col[a_col]
