@@ -86,6 +86,9 @@ def test_pairs_follow_each_scheme():
     assert (d > 0).all()
     again = make_pairs(views, tcps, PairConfig(scheme="group", positives_per_group=7), seed=0)
     assert np.array_equal(again.neg_pose, grp.neg_pose)
+    hard = make_pairs(views, tcps, PairConfig(scheme="group", positives_per_group=7, hard_negatives=1.0))
+    fails = {tuple(np.round(p, 6)) for v in views for p in v.poses[~v.success]}
+    assert all(tuple(np.round(p, 6)) in fails for p in hard.neg_pose)
 
 
 def test_checkpoint_round_trips_exactly(tmp_path):

@@ -153,6 +153,22 @@ def test_refuses_before_running_when_a_method_cannot_run(tmp_path):
         run_compare(base, ["random", "random"], tmp_path, progress=False)
 
 
+def test_a_labelled_entry_runs_a_method_again_with_its_own_options(compared, tmp_path):
+    c0, out, _ = compared
+    runs = ["random", "random@few"]
+    c = run_compare(
+        EvalConfig(**BASE), runs, tmp_path, planner_configs={"random": {"samples": 100}, "random@few": {"samples": 20}}, workers=1, progress=False
+    )
+    assert c["methods"] == runs and c["identical_views"]["ok"]
+    assert c["results"]["random@few"]["planner_config"]["samples"] == 20
+    assert json.loads((tmp_path / "random@few" / "summary.json").read_text())["meta"]["method"] == "random"
+    assert len(read_records(tmp_path / "random@few" / "trials.jsonl")) == 2
+    # the unlabelled run is the one of the main comparison: same options, same views, same outcomes
+    assert c["results"]["random"]["successes"] == c0["results"]["random"]["successes"]
+    with pytest.raises(ConfigError, match="bad method entry"):
+        run_compare(EvalConfig(**BASE), ["random@"], tmp_path / "bad", progress=False)
+
+
 # -- diversity and KDE ----------------------------------------------------------------------------
 
 

@@ -25,7 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument(
         "--methods",
         default="random,antipodal,sgd-icp,as-icp,hybrid",
-        help="comma-separated planner methods, each run into OUT/<method>/ (default random,antipodal,sgd-icp,as-icp,hybrid)",
+        help=(
+            "comma-separated planner methods, each run into OUT/<method>/ (default random,antipodal,sgd-icp,as-icp,hybrid); "
+            "METHOD@LABEL runs a method again under a label, with its own --planner-config (e.g. hybrid@raw)"
+        ),
     )
     c.add_argument(
         "--planner-config",
@@ -57,7 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from shapegrasp.sim.compare import run_compare
+    from shapegrasp.sim.compare import entry_method, run_compare
     from shapegrasp.sim.eval import EvalConfig
 
     resolve_device(args.device)
@@ -74,7 +77,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
             raise ConfigError(f"--planner-config {method}=...: {method} is not in --methods {','.join(methods)}")
         from shapegrasp.planners.config import config_to_dict, load_config
 
-        planner_configs[method] = config_to_dict(load_config(method, path))
+        planner_configs[method] = config_to_dict(load_config(entry_method(method), path))
     base = EvalConfig(
         gripper=args.gripper,
         objects=args.objects,

@@ -37,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--positives-per-group", type=int, default=24)
+    t.add_argument("--hard-negatives", type=float, default=0.0, help="share of negatives that are real failures of the same view (0-1)")
     t.add_argument("--objects", help="restrict to these objects (split name or comma-separated)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--gripper", help="gripper the data is for (default: the one recorded in the file)")
@@ -102,7 +103,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         lr=args.lr,
         seed=args.seed,
-        pairs=PairConfig(scheme=args.scheme, positives_per_group=args.positives_per_group),
+        pairs=PairConfig(scheme=args.scheme, positives_per_group=args.positives_per_group, hard_negatives=args.hard_negatives),
         model=EnergyModelConfig(variant=args.variant),
     )
     n_grasps = sum(len(v.success) for v in views)

@@ -12,6 +12,9 @@ labels. A training example is a pair (positive, negative) on the same view, scor
   (translation and rotation perturbations; some land in collision, which the raw data lacks);
 * ``group`` — a fixed number of positives per group (duplicated when short), each with a
   localized negative (the thesis's final scheme, Figure 5.3 (d)/(h)).
+
+``hard_negatives`` (our extension, 0 by default) replaces that share of the localized negatives
+with real failures of the same group: grasps the planner proposed on that view that did not hold.
 """
 
 from __future__ import annotations
@@ -92,6 +95,7 @@ class PairConfig:
     local_translation: float = 0.03  # localized negatives: uniform offset of the TCP per axis, ±m
     local_rotation_deg: float = 30.0  # localized negatives: rotation by up to this angle, degrees
     min_offset: float = 0.01  # localized negatives: at least this far (m, TCP) or 10 degrees from the positive
+    hard_negatives: float = 0.0  # localized/group: share of negatives that are real failures of the same group (0: thesis)
 
 
 @dataclass
@@ -168,7 +172,19 @@ def make_pairs(views: list[View], tcps: np.ndarray, cfg: PairConfig, seed: int =
     p_items = p_items * cfg.negatives_per_positive
     pv, pp, ppre = take(p_items)
     npose = _perturb(pp, tcps[ppre], cfg, rng)
-    return Pairs(pv, pp, ppre, npose, ppre.copy(), pv.copy())
+    npre = ppre.copy()
+    if cfg.hard_negatives > 0:
+        # Hard negatives: grasps the planner proposed on the same view that failed in the harness.
+        use = rng.random(len(pv)) < cfg.hard_negatives
+        for v in np.unique(pv[use]):
+            fails = np.nonzero(~views[v].success)[0]
+            if len(fails) == 0:
+                continue
+            rows = np.nonzero(use & (pv == v))[0]
+            pick = fails[rng.integers(0, len(fails), len(rows))]
+            npose[rows] = views[v].poses[pick]
+            npre[rows] = views[v].preshape[pick]
+    return Pairs(pv, pp, ppre, npose, npre, pv.copy())
 
 
 def sample_cloud(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:

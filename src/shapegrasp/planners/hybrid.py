@@ -67,8 +67,8 @@ class HybridConfig:
     batch_fraction: float = 2.0 / 3.0  # mini-batch ramp, as AS-ICP
     select_energy: float = 1.0  # weight of norm(energy) in the final choice
     select_matching: float = 1.0  # weight of norm(matching error); 0 for energy only
-    partial_error: float = 0.0  # weight of PartialError (eq. 5.12)
-    point_in_grasp: float = 0.0  # weight of PointInGrasp (eq. 5.13)
+    partial_error: float = 1.0  # weight of PartialError (eq. 5.12; the thesis's best variant uses it)
+    point_in_grasp: float = 1.0  # weight of PointInGrasp (eq. 5.13; likewise)
     table_clearance: float = 0.005
     table_step: float = 0.001
     collision_points: int = 256
@@ -346,7 +346,8 @@ def plan_hybrid(planning_input, gripper, cfg: HybridConfig, device: torch.device
 
 
 def plan_energy(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed: int) -> PlanResult:
-    cfg = dataclasses.replace(cfg, energy_only=True, select_matching=0.0)
+    # Energy only: no ICP term, and the ranking is the energy's alone (no eq. 5.12/5.13 terms).
+    cfg = dataclasses.replace(cfg, energy_only=True, select_matching=0.0, partial_error=0.0, point_in_grasp=0.0)
     return _run(planning_input, gripper, cfg, device, seed, "energy")
 
 

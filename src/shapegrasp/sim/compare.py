@@ -61,6 +61,7 @@ __all__ = [
     "THESIS_TABLE_5_1",
     "normalize_planner_config",
     "method_config",
+    "entry_method",
     "check_method",
     "run_compare",
     "collect",
@@ -117,6 +118,19 @@ def normalize_planner_config(method: str, config: str | Mapping[str, Any] | None
     else:
         data = dict(config)
     return json.dumps(config_to_dict(config_from_dict(method, data)), sort_keys=True)
+
+
+def entry_method(entry: str) -> str:
+    """The planner method of a ``--methods`` entry: ``METHOD`` or ``METHOD@LABEL``.
+
+    A label runs the same method a second time under another name (its own folder
+    ``OUT/METHOD@LABEL/`` and its own ``--planner-config``), e.g. ``hybrid@raw`` for the hybrid
+    with a model trained on another data-processing scheme.
+    """
+    method, sep, label = entry.partition("@")
+    if not method or (sep and not label) or not all(ch.isalnum() or ch in "-_." for ch in method + label):
+        raise ConfigError(f"bad method entry {entry!r}: expected METHOD or METHOD@LABEL (letters, digits, - _ .)")
+    return method
 
 
 def method_config(base: EvalConfig, method: str, planner_config: str | Mapping[str, Any] | None = None) -> EvalConfig:
@@ -196,7 +210,8 @@ def run_compare(
 
     Args:
         base: the shared settings; its ``method`` and ``planner_config`` are ignored.
-        methods: method names, each run into ``out_dir/<method>/``.
+        methods: method names, each run into ``out_dir/<method>/``; ``METHOD@LABEL`` runs a method
+            again under a label (see :func:`entry_method`).
         planner_configs: per method, planner options (a mapping, or a JSON string) overriding its
             defaults; methods without an entry use their defaults.
         workers: processes per run (None: all cores).
@@ -226,7 +241,7 @@ def run_compare(
     not_run: dict[str, str] = {}
     for m in methods:  # every check before any trial runs
         try:
-            cfg = method_config(base, m, planner_configs.get(m))
+            cfg = method_config(base, entry_method(m), planner_configs.get(m))
             check_method(cfg, out / m)
             configs[m] = cfg
         except ShapegraspError as e:
