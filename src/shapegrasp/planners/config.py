@@ -62,7 +62,7 @@ class SGDICPConfig:
     max_inner_points: int = 128  # inner-surface points per preshape (farthest-point subsample of S)
     max_grasps: int = 50  # ranked grasps returned (0: every collision-free particle)
     clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
-    occlusion_depth: float = 0.0  # assume material this far behind each seen point along its camera ray, m
+    occlusion_depth: float = 0.02  # single views: assume material this far behind each seen point along its camera ray, m (0: off)
     init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=16, top_down=4))
 
 
@@ -95,7 +95,7 @@ class ASICPConfig:
     max_inner_points: int = 128  # inner-surface points per preshape (farthest-point subsample of S)
     max_grasps: int = 50  # ranked grasps returned (0: every collision-free particle)
     clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
-    occlusion_depth: float = 0.0  # assume material this far behind each seen point along its camera ray, m
+    occlusion_depth: float = 0.02  # single views: assume material this far behind each seen point along its camera ray, m (0: off)
     init: InitConfig = field(default_factory=InitConfig)
 
     @property

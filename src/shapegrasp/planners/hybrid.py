@@ -77,7 +77,7 @@ class HybridConfig:
     max_inner_points: int = 128
     max_grasps: int = 50
     clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
-    occlusion_depth: float = 0.0  # assume material this far behind each seen point along its camera ray, m
+    occlusion_depth: float = 0.02  # single views: assume material this far behind each seen point along its camera ray, m (0: off)
     energy_only: bool = False  # the "energy" method: no ICP terms at all
     init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=100, top_down=6))
 

@@ -7,7 +7,7 @@ elevation, azimuth and distance jittered around the group's nominal values, dept
 the planner on it, and executes the top-ranked grasp with :func:`shapegrasp.sim.trial.run_trial`.
 
 The planner is a plain callable ``planner(points, viewpoint, gripper, seed) -> PlanResult | list[Grasp]``
-(points ``(N, 3)`` in the harness frame, z up with the table at z = 0; viewpoint ``(3,)``), so
+(points ``(N, 3)`` in the harness frame, z up with the table at z = 0; viewpoint ``(3,)`` for a depth view, None for a full cloud), so
 tests can inject a simple deterministic one; :class:`LibraryPlanner` wires the library's planners
 (``shapegrasp.planners.plan`` on ``shapegrasp.io.prepare.prepare(points, table="z0",
 viewpoint=...)``) and :class:`shapegrasp.sim.baseline.TopDownPlanner` is the harness's own heuristic
@@ -249,13 +249,14 @@ class _Worker:
         else:
             points = full_cloud(scene.object, cfg.full_points, scene.object_pose(), seed=int(rng.integers(1 << 31)))
             labels = np.ones(len(points), dtype=np.int8)
-            centre = points.mean(axis=0)
-            from shapegrasp.sim.camera import camera_pose
-
-            viewpoint = camera_pose(centre, cfg.camera.distance, cfg.camera.elevation, cfg.camera.azimuth)[:3]
+            # No viewpoint: a viewpoint tells the planners the cloud is one depth view seen from
+            # there (occlusion rules); a full cloud is not. The robot side is then the default -x.
+            viewpoint = None
             rec["n_points"] = rec["n_object_points"] = int(len(points))
         if self.save_views is not None:
-            np.savez_compressed(self.save_views / f"{_safe(spec.key)}.npz", points=points, labels=labels, viewpoint=viewpoint)
+            np.savez_compressed(
+                self.save_views / f"{_safe(spec.key)}.npz", points=points, labels=labels, **({} if viewpoint is None else {"viewpoint": viewpoint})
+            )
         t0 = time.perf_counter()
         try:
             result = self.planner(points, viewpoint, self.gripper, plan_seed)
