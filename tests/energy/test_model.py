@@ -101,6 +101,15 @@ def test_checkpoint_round_trips_exactly(tmp_path):
         assert torch.equal(a, b), k
     x = (torch.randn(3, 64, 3) * 0.03, torch.randn(3, 32, 3) * 0.03, torch.randn(3, 3) * 0.03, Q.random_unit(3))
     assert torch.equal(m(*x), back(*x))
+    # subnormal weights (what weight decay leaves on dead units; slow on CPUs) come back as 0
+    w = next(p for p in m.parameters() if p.ndim > 1)
+    with torch.no_grad():
+        w.view(-1)[:3] = torch.tensor([1e-40, -3e-39, 2e-38])
+    save_checkpoint(m, tmp_path / "ck2", "franka")
+    back, _ = load_checkpoint(tmp_path / "ck2")
+    w2 = next(p for p in back.parameters() if p.ndim > 1)
+    assert w2.view(-1)[:3].tolist() == [0.0, 0.0, pytest.approx(2e-38)]
+    assert torch.equal(w2.view(-1)[3:], w.view(-1)[3:])
 
 
 def test_corrupt_or_mismatched_checkpoints_fail_clearly(tmp_path):

@@ -22,11 +22,23 @@ WEIGHTS = "model.safetensors"
 CONFIG = "config.json"
 
 
+def _flush_subnormal(t: torch.Tensor) -> torch.Tensor:
+    """Subnormal floats set to zero (others unchanged).
+
+    Weight decay leaves the weights of dead units at subnormal magnitudes (< 1.2e-38 in float32);
+    they change no output measurably, but CPU arithmetic on subnormals is slow: 1 731 of them in
+    the shipped model made its energy gradient 4-5x slower than the same network without them.
+    """
+    if not t.is_floating_point():
+        return t
+    return torch.where(t.abs() < torch.finfo(t.dtype).tiny, torch.zeros_like(t), t)
+
+
 def save_checkpoint(model: EnergyModel, folder: str | Path, gripper: str, extra: dict[str, Any] | None = None) -> Path:
     """Write weights and config; ``extra`` (training record, data summary) goes into the config."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    state = {k: _flush_subnormal(v.detach().cpu()).contiguous() for k, v in model.state_dict().items()}
     save_file(state, str(folder / WEIGHTS), metadata={"format": FORMAT})
     cfg = {"format": FORMAT, "gripper": gripper, "model": model.config.to_dict(), **(extra or {})}
     (folder / CONFIG).write_text(json.dumps(cfg, indent=2))
@@ -40,7 +52,8 @@ def load_checkpoint(folder: str | Path, device: str | torch.device = "cpu", grip
         gripper: when given, the checkpoint must have been trained for this gripper.
 
     Returns:
-        the model in eval mode on ``device`` and the config dict.
+        the model in eval mode on ``device`` and the config dict. Subnormal weights are read as 0
+        (see :func:`_flush_subnormal`); every other value is loaded exactly.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -76,7 +89,7 @@ def load_checkpoint(folder: str | Path, device: str | torch.device = "cpu", grip
     bad = [k for k in own if own[k].shape != state[k].shape]
     if bad:
         raise CheckpointError(f"weights in {folder} do not match the model config: shape of {bad[0]} differs")
-    model.load_state_dict(state)
+    model.load_state_dict({k: _flush_subnormal(v) for k, v in state.items()})
     return model.to(device).eval(), cfg
 
 
