@@ -24,6 +24,25 @@ import numpy as np
 import torch
 
 
+def _visible(mesh, cam: np.ndarray, pts: np.ndarray, tol: float = 1e-3) -> np.ndarray:
+    """Which points are the first surface their ray from ``cam`` meets (mujoco.mj_multiRay)."""
+    import mujoco
+
+    spec = mujoco.MjSpec()
+    spec.add_mesh(name="obj", uservert=mesh.vertices.astype(np.float64).ravel(), userface=mesh.faces.astype(np.int32).ravel())
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="obj")
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    rays = pts - cam
+    n = len(rays)
+    geomid = np.full(n, -1, dtype=np.int32)
+    dist = np.full(n, -1.0)
+    normal = np.zeros(3 * n)
+    mujoco.mj_multiRay(m, d, cam.astype(np.float64), rays.ravel().copy(), None, 1, -1, geomid, dist, normal, n, 10.0)
+    return (geomid >= 0) & (dist >= 1.0 - tol / np.linalg.norm(rays, axis=1))
+
+
 def partial_view(index: int = 12, scale: float = 0.01, seed: int = 0):
     """A partial view of a random_urdfs object on a table seen from (-0.5, 0, 0.4)."""
     import pybullet_data
@@ -35,13 +54,10 @@ def partial_view(index: int = 12, scale: float = 0.01, seed: int = 0):
     mesh.apply_translation(-np.r_[mesh.centroid[:2], mesh.bounds[0, 2]])
     pts, fi = trimesh.sample.sample_surface(mesh, 8000, seed=seed)
     cam = np.array([-0.5, 0.0, 0.4])
-    # keep faces that face the camera and are not hidden behind the object (ray test)
+    # keep the points the camera sees: facing it, and the first hit of their ray (MuJoCo ray cast)
     facing = ((cam - pts) * mesh.face_normals[fi]).sum(1) > 0
-    pts, fi = pts[facing], fi[facing]
-    dirs = pts - cam
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    first = mesh.ray.intersects_first(np.repeat(cam[None], len(pts), 0), dirs)
-    pts = pts[first == fi]  # the sampled triangle is the first one the camera ray meets
+    pts = pts[facing]
+    pts = pts[_visible(mesh, cam, pts)]
     g = np.mgrid[-0.2:0.2:0.006, -0.2:0.2:0.006].reshape(2, -1).T
     table = np.c_[g, np.zeros(len(g))]
     return np.r_[pts, table], cam
