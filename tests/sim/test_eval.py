@@ -79,6 +79,17 @@ def test_resume_refuses_a_different_run(tmp_path):
         run_eval(_cfg(trials=2, yaws=(0.0,)), tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
 
 
+def test_resume_refuses_a_run_made_with_other_planner_defaults(tmp_path):
+    cfg = _cfg(trials=1, yaws=(0.0,), method="as-icp")
+    run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["config"]["planner_options"]["occlusion_depth"] == 0.02  # defaults are recorded
+    run["config"]["planner_options"]["occlusion_depth"] = 0.0  # as an older version's default
+    (tmp_path / "run.json").write_text(json.dumps(run))
+    with pytest.raises(ConfigError, match="different run.*planner_options"):
+        run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
+
+
 def test_same_seed_same_records_in_process_and_in_workers(tmp_path):
     cfg = _cfg(view="partial", elevations=(30.0,), yaws=(0.0, 180.0))
     run_eval(cfg, tmp_path / "a", planner=TopDownPlanner(), workers=1, progress=False)

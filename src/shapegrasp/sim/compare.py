@@ -438,7 +438,7 @@ def build_comparison(
     n_groups_per_object = len(base.yaws) * len(base.group_elevations)
     expected = n_objects * n_groups_per_object * base.trials if isinstance(n_objects, int) else None
     ident = base.identity()
-    for k in ("method", "planner_config"):
+    for k in ("method", "planner_config", "planner_options"):
         ident.pop(k, None)
     mismatched = view_mismatches(runs)
     order = [m for m in (order or list(runs)) if m in runs or m in (not_run or {})]

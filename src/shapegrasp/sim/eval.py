@@ -102,12 +102,29 @@ class EvalConfig:
         return tuple(self.elevations) if self.view == "partial" else (None,)
 
     def identity(self) -> dict[str, Any]:
-        """The settings that define the run's results (compared on resume)."""
+        """The settings that define the run's results (compared on resume).
+
+        ``planner_options`` are the planner's effective options, defaults included, so that a run
+        is not resumed by a version of the library whose defaults have changed since.
+        """
         d = asdict(self)
         d.pop("device")
         d["yaws"] = [float(v) for v in self.yaws]
         d["elevations"] = [float(v) for v in self.elevations]
+        d["planner_options"] = self.planner_options()
         return json.loads(json.dumps(d))
+
+    def planner_options(self) -> dict[str, Any] | None:
+        """Every option of the method's planner (its defaults overridden by ``planner_config``);
+        None for the harness's own heuristic or a method the library does not know."""
+        if self.method == "sim-topdown":
+            return None
+        from shapegrasp.planners.config import config_from_dict, config_to_dict
+
+        try:
+            return config_to_dict(config_from_dict(self.method, json.loads(self.planner_config) if self.planner_config else None))
+        except (ShapegraspError, json.JSONDecodeError):
+            return None  # reported where the method is checked
 
 
 @dataclass(frozen=True)
