@@ -454,3 +454,58 @@ def draw_frames(gripper, path: str | Path, preshape: int | str = 0, axis_length:
     )
     fig.subplots_adjust(bottom=0.09, hspace=0.28)
     return save(fig, path)
+
+
+def _shaded(ax, mesh, color=(0.35, 0.55, 0.85)) -> None:
+    """A triangle mesh on a 3-D axis with Lambert shading from a fixed light (no GL)."""
+    import trimesh
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    # matplotlib sorts whole polygons by depth: long thin triangles (a box's faces) sort wrongly,
+    # so big faces are split into pieces no longer than a twentieth of the object first
+    span = float(np.ptp(np.asarray(mesh.vertices), axis=0).max())
+    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=span / 20, max_iter=6)
+    tri = np.asarray(v)[np.asarray(f)]  # (F, 3, 3)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-15)
+    light = np.array([-0.4, -0.6, 0.7])
+    light /= np.linalg.norm(light)
+    shade = 0.35 + 0.65 * np.clip(n @ light, 0.0, 1.0)  # (F,)
+    rgb = np.clip(np.asarray(color)[None] * shade[:, None] + 0.1, 0.0, 1.0)
+    ax.add_collection3d(Poly3DCollection(tri, facecolors=rgb, edgecolors="none", linewidths=0))
+
+
+def draw_contact_sheet(rows: list[tuple[str, list[tuple[str, object]]]], path: str | Path, ruler: float = 0.05) -> Path:
+    """A grid of shaded meshes: one row per category ``(title, [(label, mesh), ...])``.
+
+    The panels of a row share one scale (the row's largest object fills its panel), and each
+    carries a ``ruler`` (m) bar, so sizes compare within a category and across the sheet.
+    """
+    cols = max(len(items) for _, items in rows)
+    fig = plt.figure(figsize=(2.3 * cols, 2.2 * len(rows)))
+    for r, (title, items) in enumerate(rows):
+        span = max(float(np.ptp(np.asarray(m.vertices), axis=0).max()) for _, m in items)
+        for c, (label, mesh) in enumerate(items):
+            ax = fig.add_subplot(len(rows), cols, r * cols + c + 1, projection="3d")
+            v = np.asarray(mesh.vertices)
+            mid = 0.5 * (v.min(0) + v.max(0))
+            _shaded(ax, mesh)
+            h = 0.5 * span
+            ax.set_xlim(mid[0] - h, mid[0] + h)
+            ax.set_ylim(mid[1] - h, mid[1] + h)
+            ax.set_zlim(0.0, 2 * h)
+            ax.set_box_aspect((1, 1, 1))
+            ax.view_init(elev=28, azim=-60)
+            x0, y0 = mid[0] - h, mid[1] - h
+            ax.plot([x0, x0 + ruler], [y0, y0], [0, 0], c="k", lw=2)
+            ax.set_axis_off()
+            ax.set_title(label, fontsize=7, pad=0)
+            if c == 0:
+                ax.text2D(-0.08, 0.5, title, transform=ax.transAxes, fontsize=9, rotation=90, va="center", ha="center")
+    fig.suptitle(f"household objects (one scale per row; the black bar is {ruler * 100:.0f} cm)", fontsize=11)
+    fig.subplots_adjust(wspace=0.0, hspace=0.12, left=0.03, right=0.99, top=0.96, bottom=0.01)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path

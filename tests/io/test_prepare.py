@@ -9,6 +9,7 @@ import torch
 from shapegrasp.errors import CloudError, ConfigError
 from shapegrasp.geometry import transforms as tf
 from shapegrasp.geometry.cloud import voxel_downsample
+from shapegrasp.geometry.table import MIN_TABLE_HEIGHT
 from shapegrasp.io.prepare import TABLE_MARGIN, fast_voxel_downsample, narrowest_width, prepare
 
 BOX_CENTRE = np.array([0.05, 0.02, 0.05])  # the box of conftest.table_scene
@@ -24,7 +25,7 @@ def _back_to_cloud(pin, points_plan: np.ndarray) -> np.ndarray:
 def _check_box_scene(pin, box_centre_plan: np.ndarray) -> None:
     R, C = pin.object_points, pin.scene_points
     assert pin.has_table
-    assert (R[:, 2] > 0.005).all() and R[:, 2].max() < BOX_SIZE[2] + 0.005
+    assert (R[:, 2] > MIN_TABLE_HEIGHT).all() and R[:, 2].max() < BOX_SIZE[2] + 0.005  # the adaptive object/table cut
     # R is the box (within its bounding circle; the box's yaw is arbitrary) and C holds the table.
     assert (np.linalg.norm(R[:, :2] - box_centre_plan[:2], axis=1) <= np.linalg.norm(BOX_SIZE[:2]) / 2 + 0.004).all()
     table_c = C[np.abs(C[:, 2]) <= 0.005]
@@ -134,7 +135,8 @@ def test_scene_budget_keeps_the_table_near_the_object(scene, budget, gap):
     dist, _ = cKDTree(table_c[:, :2]).query(near[:, :2])
     assert dist.max() < gap
     # The object takes at most three quarters of C, and all of it when it fits.
-    n_obj = len(C) - len(table_c)
+    Rs_all = {tuple(p) for p in R.tolist()}
+    n_obj = sum(tuple(p) in Rs_all for p in C.tolist())
     assert n_obj == min(len(R), budget - budget // 4)
     if len(R) <= budget - budget // 4:
         Rs = {tuple(p) for p in R.tolist()}

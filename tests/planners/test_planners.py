@@ -123,12 +123,16 @@ def test_result_json_round_trip_and_pregrasp(box_input, tmp_path):
         assert np.allclose(tcp, gr.tcp, atol=1e-6)
 
 
-def test_object_wider_than_the_gripper_is_refused():
+def test_object_with_no_part_that_fits_is_refused():
+    """A 12 cm cube seen whole: wider than the 8 cm opening everywhere, and its edges and corners
+    put the contact normals 45° off the closing axis, so no part of it fits between the fingers.
+    (From a single view its edges look like 2 cm plates, the occlusion shadow's thickness: the
+    planner then tries them rather than refusing.)"""
     from tests.planners.conftest import box_scene
 
-    pts, cam = box_scene(size=(0.12, 0.12, 0.12))
-    with pytest.raises(ObjectError, match="wider than the franka gripper"):
-        plan(prepare(pts, table="z0", viewpoint=cam), "franka")
+    pts, _ = box_scene(size=(0.12, 0.12, 0.12), partial=False)
+    with pytest.raises(ObjectError, match="wider than the franka gripper.*no part of it fits"):
+        plan(prepare(pts, table="z0"), "franka")
 
 
 def test_bad_config_is_a_config_error(box_input):

@@ -24,6 +24,24 @@ def test_objects_table(capsys):
     assert "random_urdfs/799" in out and out.strip().endswith("200 objects")
 
 
+def test_objects_lists_household_objects_with_category_and_size(tmp_path, capsys):
+    from shapegrasp.data.household import CATEGORIES
+
+    sheet = tmp_path / "sheet.png"
+    assert main(["objects", "--split", "household-val", "--category", "tool", "--json", "--png", str(sheet)]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["name"] for r in rows] == [f"household/tool_{i}" for i in (12, 13, 14, 15)]
+    lo, hi = CATEGORIES["tool"].mass
+    assert all(r["category"] == "tool" and r["split"] == "household-val" and lo <= r["mass_kg"] <= hi for r in rows)
+    assert all(0.12 <= max(r["size_m"]) <= 0.30 for r in rows)
+    assert sheet.stat().st_size > 10_000  # a picture, not an empty canvas
+    assert main(["objects", "--split", "household-val", "--category", "tool"]) == 0
+    out = capsys.readouterr().out
+    assert "household/tool_15" in out and "tool" in out and out.strip().endswith("4 objects")
+    assert main(["objects", "--split", "household-val", "--category", "spoon"]) == 2
+    assert "no object of category 'spoon'" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_objects_test_split_includes_named_models(capsys):
     assert main(["objects", "--split", "test", "--json"]) == 0

@@ -25,9 +25,13 @@ def _float_list(text: str) -> tuple[float, ...]:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("objects", help="list the object library (name, split, parts, size, mass)")
-    p.add_argument("--split", choices=("train", "val", "test"), help="only this split (default: all)")
+    from shapegrasp.data.objects import ALL_SPLITS
+
+    p = sub.add_parser("objects", help="list the object library (name, split, category, parts, size, mass)")
+    p.add_argument("--split", choices=ALL_SPLITS, help="only this split (default: all)")
+    p.add_argument("--category", help="only this category (a household category such as mug or tool, or random, named)")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+    p.add_argument("--png", help="also draw a contact sheet of the listed household objects, one row per category")
     p.set_defaults(func=cmd_objects)
 
     e = sub.add_parser("execute", help="execute grasps from a grasp file in the MuJoCo harness")
@@ -58,6 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
     v.add_argument("--rescale", action=argparse.BooleanOptionalAction, default=True, help="scale objects to fit the gripper (default: on)")
     v.add_argument("--max-trials", type=int, default=None, help="stop after this many new trials (a rerun continues)")
+    v.add_argument("--execute-top", type=int, default=1, metavar="K", help="also execute ranks 2..K of every plan: top-1 vs best of the top K (default 1)")
     v.add_argument("--save-views", action="store_true", help="also save each trial's cloud (views/*.npz)")
     v.add_argument("--save-plans", action="store_true", help="also save each trial's grasps (plans/*.json, for execute)")
     v.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -75,24 +80,67 @@ def cmd_objects(args: argparse.Namespace) -> int:
     from shapegrasp.errors import ObjectError
 
     names = list_objects(args.split)
+    if args.category:
+        names = [n for n in names if _category_of(n) == args.category]
+        if not names:
+            raise ConfigError(f"no object of category {args.category!r} in {args.split or 'the library'}")
     rows = []
-    for n in tqdm(names, desc="objects", unit="obj", file=sys.stderr, disable=len(names) < 50 or not sys.stderr.isatty()):
+    # household walls go through CoACD the first time (seconds each, cached): show progress then
+    slow = any(n.startswith("household/") for n in names)
+    for n in tqdm(names, desc="objects", unit="obj", file=sys.stderr, disable=(len(names) < 50 and not slow) or not sys.stderr.isatty()):
         try:
             rows.append(load_object(n).summary())
         except ObjectError as e:  # a broken library file is listed, not fatal
             rows.append({"name": n, "split": object_split(n), "error": str(e)})
+    if args.png:
+        _contact_sheet(names, args.png)
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    print(f"{'name':<18} {'split':<5} {'parts':>5}  {'size x y z (cm)':<20} {'narrow (cm)':>11} {'mass (kg)':>9}")
+    w = max([18] + [len(r["name"]) for r in rows])
+    print(f"{'name':<{w}} {'split':<15} {'category':<13} {'parts':>5}  {'size x y z (cm)':<20} {'narrow (cm)':>11} {'mass (kg)':>9}")
     for r in rows:
         if "error" in r:
-            print(f"{r['name']:<18} {r['split']:<5} BROKEN: {r['error']}")
+            print(f"{r['name']:<{w}} {r['split']:<15} BROKEN: {r['error']}")
             continue
         size = " ".join(f"{v * 100:5.1f}" for v in r["size_m"])
-        print(f"{r['name']:<18} {r['split']:<5} {r['parts']:>5}  {size:<20} {r['min_width_m'] * 100:>11.1f} {r['mass_kg']:>9.3f}")
+        print(
+            f"{r['name']:<{w}} {r['split']:<15} {r['category']:<13} {r['parts']:>5}  {size:<20} "
+            f"{r['min_width_m'] * 100:>11.1f} {r['mass_kg']:>9.3f}"
+        )
     print(f"{len(rows)} objects")
+    if args.png:
+        print(f"wrote {args.png}")
     return 0
+
+
+def _category_of(name: str) -> str:
+    from shapegrasp.data.household import parse_household_name
+    from shapegrasp.data.objects import NAMED_OBJECTS
+
+    hh = parse_household_name(name)
+    if hh is not None:
+        return hh[0]
+    return "named" if name in NAMED_OBJECTS else "random"
+
+
+def _contact_sheet(names: list[str], path: str) -> None:
+    from shapegrasp.data.household import CATEGORIES, build_household, parse_household_name
+    from shapegrasp.viz import draw_contact_sheet
+
+    by_cat: dict[str, list[str]] = {}
+    for n in names:
+        hh = parse_household_name(n)
+        if hh is not None:
+            by_cat.setdefault(hh[0], []).append(n)
+    if not by_cat:
+        raise ConfigError("--png draws household objects; the listed split has none (try --split household-val)")
+    rows = []
+    for cat in CATEGORIES:
+        if cat in by_cat:
+            items = [(n.split("/", 1)[1], build_household(n).mesh) for n in by_cat[cat][:6]]
+            rows.append((cat, items))
+    draw_contact_sheet(rows, path)
 
 
 def cmd_execute(args: argparse.Namespace) -> int:
@@ -196,6 +244,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         seed=args.seed,
         rescale=args.rescale,
         device=args.device,
+        execute_top=args.execute_top,
     )
     s = run_eval(
         cfg,
@@ -213,5 +262,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
         f">=0.1 {t['>=0.1']:.3f}  >=0.5 {t['>=0.5']:.3f}  >=0.9 {t['>=0.9']:.3f}"
     )
     print("failures: " + ", ".join(f"{k} {v}" for k, v in sorted(s["failures"].items(), key=lambda kv: -kv[1])))
+    if s.get("ranking"):
+        rk = s["ranking"]
+        best = rk[f"best_of_top{rk['k']}"]
+        print(f"ranking: top-1 {rk['top1']:.3f}, best of top {rk['k']} {best:.3f} over {rk['trials']} plans")
     print(f"wrote {Path(args.out) / 'summary.md'}")
     return 0

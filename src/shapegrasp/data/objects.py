@@ -15,8 +15,13 @@ one convex piece (its convex hull, which is what MuJoCo collides anyway). A sing
 is convex is used as its hull; otherwise it goes through CoACD once and the pieces are cached under
 ``cache_dir()/objects`` keyed by a hash of the file's bytes and the CoACD settings.
 
+* The procedural household corpus (:mod:`shapegrasp.data.household`): ``household/<category>_<NN>``,
+  generated from seeds; non-convex walls go through CoACD once (cached like any other mesh).
+
 Splits are fixed (never tune on test): **train** = random_urdfs 000–599, **val** = 600–799,
-**test** = 800–999 plus the named models. User paths belong to no split (``"user"``).
+**test** = 800–999 plus the named models; **household-train / household-val / household-test** =
+indices 00–11 / 12–15 / 16–19 of every household category. User paths belong to no split
+(``"user"``).
 
 Rescaling (thesis §5.5.1: objects "rescaled to ensure that the Franka robotic arm could grasp them"):
 :func:`fit_scale` returns the uniform factor that brings the narrowest horizontal width of the
@@ -40,6 +45,7 @@ from typing import Iterable
 import numpy as np
 import trimesh
 
+from shapegrasp.data import household
 from shapegrasp.errors import ObjectError
 
 __all__ = [
@@ -56,10 +62,14 @@ __all__ = [
     "fit_scale",
     "min_horizontal_width",
     "make_box",
+    "ALL_SPLITS",
+    "HOUSEHOLD_COACD",
+    "coacd_pieces",
 ]
 
 RANDOM_PREFIX = "random_urdfs/"
 SPLITS: dict[str, tuple[int, int]] = {"train": (0, 600), "val": (600, 800), "test": (800, 1000)}  # [lo, hi) indices
+ALL_SPLITS = tuple(SPLITS) + tuple(household.HOUSEHOLD_SPLITS)  # every split name a command accepts
 DEFAULT_DENSITY = 400.0  # kg/m³ for meshes without a URDF mass (hollow plastic / light wood)
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off")
 
@@ -127,19 +137,20 @@ class ObjectPart:
     mesh: trimesh.Trimesh  # convex, object frame
     size: tuple[float, ...] = ()  # primitive size (m), see above
     pose: tuple[float, ...] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)  # primitive frame in the object frame (x y z qw qx qy qz)
+    density: float = 1.0  # relative density: the object's mass is split by volume × density
 
     def scaled(self, s: float) -> "ObjectPart":
         m = self.mesh.copy()
         m.apply_scale(s)
         pose = (self.pose[0] * s, self.pose[1] * s, self.pose[2] * s, *self.pose[3:])
-        return ObjectPart(self.kind, m, tuple(v * s for v in self.size), pose)
+        return ObjectPart(self.kind, m, tuple(v * s for v in self.size), pose, self.density)
 
     def transformed(self, T: np.ndarray) -> "ObjectPart":
         """The part moved by the rigid 4x4 transform ``T``."""
         m = self.mesh.copy()
         m.apply_transform(T)
         P = T @ _pose_to_matrix(np.asarray(self.pose))
-        return ObjectPart(self.kind, m, self.size, tuple(_matrix_to_pose(P)))
+        return ObjectPart(self.kind, m, self.size, tuple(_matrix_to_pose(P)), self.density)
 
 
 @dataclass(frozen=True)
@@ -158,7 +169,7 @@ class SimObject:
     mass_source: str  # "urdf" | "density" | "library"
     scale: float = 1.0  # rescaling applied on top of the library size (unitless)
     base_scale: float = 1.0  # the library size relative to the source file (URDF scale × library scale)
-    decomposition: str = "groups"  # "groups" (pre-decomposed), "convex", "coacd" or "primitive"
+    decomposition: str = "groups"  # "groups" (pre-decomposed), "convex", "coacd", "primitive" or a "+"-joined mix
     min_width: float = 0.0  # narrowest horizontal width at this scale, m
     info: dict = field(default_factory=dict, compare=False)  # extra facts (rescaling, notes)
 
@@ -196,11 +207,17 @@ class SimObject:
             min_width=self.min_width * s,
         )
 
+    @property
+    def category(self) -> str:
+        """The household category, the library kind (``random``, ``named``) or ``user``."""
+        return str(self.info.get("category", "user"))
+
     def summary(self) -> dict:
         ext = self.extents
         return {
             "name": self.name,
             "split": self.split,
+            "category": self.category,
             "parts": len(self.parts),
             "size_m": [round(float(v), 4) for v in ext],
             "min_width_m": round(float(self.min_width), 4),
@@ -226,11 +243,14 @@ def _random_name(i: int) -> str:
 
 
 def list_objects(split: str | None = None) -> list[str]:
-    """Library names of a split (``train``, ``val``, ``test``) or of all splits (None)."""
+    """Library names of a split (``train``, ``val``, ``test``, ``household-train``,
+    ``household-val``, ``household-test``) or of all of them (None)."""
     if split is None:
-        return [_random_name(i) for i in range(1000)] + sorted(NAMED_OBJECTS)
+        return [_random_name(i) for i in range(1000)] + sorted(NAMED_OBJECTS) + household.household_names()
+    if split in household.HOUSEHOLD_SPLITS:
+        return household.household_names(split)
     if split not in SPLITS:
-        raise ObjectError(f"unknown split {split!r}; use train, val or test")
+        raise ObjectError(f"unknown split {split!r}; use {', '.join(ALL_SPLITS)}")
     lo, hi = SPLITS[split]
     names = [_random_name(i) for i in range(lo, hi)]
     if split == "test":
@@ -252,6 +272,9 @@ def object_split(name: str) -> str:
                 return split
     if name in NAMED_OBJECTS:
         return "test"
+    hh = household.parse_household_name(name)
+    if hh is not None:
+        return household.household_split(hh[1])
     return "user"
 
 
@@ -263,16 +286,17 @@ def _canonical(name: str) -> str:
 def resolve_objects(spec: str | Iterable[str]) -> list[str]:
     """Object names from a split name or a comma-separated list of names and paths.
 
-    ``"test"``, ``"val"``, ``"train"``, ``"all"``, or e.g. ``"mug,duck,random_urdfs/123,./my.obj"``.
+    ``"test"``, ``"val"``, ``"train"``, ``"household-val"`` (…), ``"all"``, or e.g.
+    ``"mug,duck,random_urdfs/123,household/bowl_03,./my.obj"``.
     Unknown names raise :class:`ObjectError`; the order is kept and duplicates are dropped.
     """
     items = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec)]
     items = [s for s in items if s]
     if not items:
-        raise ObjectError("no objects given; use a split (train, val, test) or names like mug,random_urdfs/123")
+        raise ObjectError("no objects given; use a split (train, val, test, household-val, ...) or names like mug,random_urdfs/123")
     out: list[str] = []
     for s in items:
-        if s in SPLITS:
+        if s in ALL_SPLITS:
             names = list_objects(s)
         elif s == "all":
             names = list_objects(None)
@@ -282,11 +306,14 @@ def resolve_objects(spec: str | Iterable[str]) -> list[str]:
             if i is not None:
                 if not 0 <= i <= 999:
                     raise ObjectError(f"unknown object {s!r}: random_urdfs go from 000 to 999")
+            elif c.startswith(household.HOUSEHOLD_PREFIX):
+                if household.parse_household_name(c) is None:
+                    household.build_household(c)  # raises the one-line error naming the valid form
             elif c not in NAMED_OBJECTS:
                 p = Path(c).expanduser()
                 if p.suffix.lower() not in (".urdf",) + MESH_SUFFIXES:
                     raise ObjectError(
-                        f"unknown object {s!r}; use a split (train, val, test), random_urdfs/NNN, "
+                        f"unknown object {s!r}; use a split ({', '.join(ALL_SPLITS)}), random_urdfs/NNN, household/<category>_NN, "
                         f"one of {', '.join(sorted(NAMED_OBJECTS))}, or a .urdf/.obj/.stl path"
                     )
                 if not p.is_file():
@@ -449,13 +476,23 @@ def _is_convex(verts: np.ndarray, faces: np.ndarray, hull: trimesh.Trimesh, tol:
 
 
 def _coacd_parts(path: Path, verts: np.ndarray, faces: np.ndarray, settings: CoacdSettings) -> list[trimesh.Trimesh]:
-    """CoACD pieces of a mesh, cached on disk by file hash + settings."""
+    """CoACD pieces of a mesh file, cached on disk by file hash + settings."""
+    return coacd_pieces(path.read_bytes(), path.stem, verts, faces, settings, where=str(path))
+
+
+def coacd_pieces(
+    source: bytes, stem: str, verts: np.ndarray, faces: np.ndarray, settings: CoacdSettings, where: str = ""
+) -> list[trimesh.Trimesh]:
+    """CoACD pieces of a mesh, cached under ``cache_dir()/objects`` by a hash of ``source`` (the
+    bytes that define the mesh: a file's contents, a generated mesh's vertices and faces) and the
+    settings."""
     from shapegrasp.grippers.gripper import cache_dir
 
-    h = hashlib.sha256(path.read_bytes())
+    path = where or stem
+    h = hashlib.sha256(source)
     h.update(json.dumps(settings.__dict__, sort_keys=True).encode())
     key = h.hexdigest()[:16]
-    cpath = cache_dir() / "objects" / f"{path.stem}-{key}.npz"
+    cpath = cache_dir() / "objects" / f"{stem}-{key}.npz"
     if cpath.is_file():
         try:
             with np.load(cpath) as z:
@@ -620,8 +657,48 @@ def min_horizontal_width(vertices: np.ndarray, steps: int = 180) -> float:
     return float((proj.max(0) - proj.min(0)).min())
 
 
+# Household walls are thin: CoACD without a cap on the number of pieces keeps the cavities open
+# (capped at 16, a 16 cm bowl's pieces fill 12 % of its cavity; uncapped, about 1 %: docs/OBJECTS.md).
+HOUSEHOLD_COACD = CoacdSettings(threshold=0.05, max_convex_hull=-1, preprocess_resolution=50, max_ch_vertex=64, seed=0)
+
+
+def _household_object(name: str, settings: CoacdSettings) -> SimObject:
+    shape = household.build_household(name)
+    parts: list[ObjectPart] = []
+    kinds = set()
+    for k, s in enumerate(shape.solids):
+        if s.kind == "decompose":
+            v, f = np.asarray(s.mesh.vertices), np.asarray(s.mesh.faces)
+            src = np.ascontiguousarray(v).tobytes() + np.ascontiguousarray(f.astype(np.int64)).tobytes()
+            stem = name.replace("/", "__") + f"-{k}"
+            for piece in coacd_pieces(src, stem, v, f, settings, where=f"{name} (solid {k})"):
+                parts.append(ObjectPart("mesh", piece, density=s.density))
+            kinds.add("coacd")
+        elif s.kind in ("box", "cylinder"):
+            parts.append(ObjectPart(s.kind, s.mesh, s.size, tuple(_matrix_to_pose(s.T)), s.density))
+            kinds.add("primitive")
+        else:
+            parts.append(ObjectPart("mesh", s.mesh, density=s.density))
+            kinds.add("convex")
+    verts = np.concatenate([np.asarray(p.mesh.vertices) for p in parts])
+    cat = household.CATEGORIES[shape.category]
+    return SimObject(
+        name=name,
+        split=shape.split,
+        source=f"shapegrasp.data.household (seed {household.HOUSEHOLD_SEED})",
+        parts=tuple(parts),
+        mass=shape.mass,
+        mass_source="library",
+        decomposition="+".join(sorted(kinds)),
+        min_width=min_horizontal_width(verts),
+        info={"category": shape.category, "params": shape.params, "graspable": cat.graspable},
+    )
+
+
 @lru_cache(maxsize=64)
 def _load_cached(name: str, settings: CoacdSettings) -> SimObject:
+    if name.startswith(household.HOUSEHOLD_PREFIX):
+        return _household_object(name, HOUSEHOLD_COACD if settings == CoacdSettings() else settings)
     split = object_split(name)
     info: dict = {}
     rpy = (0.0, 0.0, 0.0)
@@ -632,10 +709,12 @@ def _load_cached(name: str, settings: CoacdSettings) -> SimObject:
         if not 0 <= i <= 999:
             raise ObjectError(f"unknown object {name!r}: random_urdfs go from 000 to 999")
         source = _data_root() / "random_urdfs" / f"{i:03d}" / f"{i:03d}.urdf"
+        info["category"] = "random"
     elif name in NAMED_OBJECTS:
         entry = NAMED_OBJECTS[name]
         source = _data_root() / entry.source
         rpy, lib_scale, mass_override = entry.rpy, entry.scale, entry.mass
+        info["category"] = "named"
         if entry.note:
             info["note"] = entry.note
     else:
@@ -694,7 +773,7 @@ def load_object(name: str, scale: float = 1.0, coacd: CoacdSettings | None = Non
         ObjectError: unknown name, missing file, or a mesh without usable geometry.
     """
     name = _canonical(str(name))
-    if _random_index(name) is None and name not in NAMED_OBJECTS:
+    if _random_index(name) is None and name not in NAMED_OBJECTS and not name.startswith(household.HOUSEHOLD_PREFIX):
         resolve_objects([name])  # validates the path with a clear message
         name = str(Path(name).expanduser().resolve())
     obj = _load_cached(name, coacd or CoacdSettings())

@@ -23,7 +23,7 @@ from shapegrasp.energy.data import PairConfig, Pairs, View, flange_to_tcp, make_
 from shapegrasp.energy.model import EnergyModel, EnergyModelConfig, pose_features
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.grippers import Gripper
-from shapegrasp.grippers.gripper import farthest_point_indices
+from shapegrasp.geometry.cloud import farthest_point_indices
 
 __all__ = ["TrainConfig", "train", "gripper_clouds", "pair_energies"]
 

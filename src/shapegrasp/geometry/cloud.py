@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["voxel_downsample", "crop_box"]
+__all__ = ["voxel_downsample", "crop_box", "farthest_point_indices"]
 
 
 def voxel_downsample(
@@ -46,3 +46,17 @@ def crop_box(points: np.ndarray, lo, hi) -> np.ndarray:
     lo = np.asarray(lo, dtype=np.float64)
     hi = np.asarray(hi, dtype=np.float64)
     return np.all((points >= lo) & (points <= hi), axis=1)
+
+
+def farthest_point_indices(points: np.ndarray, k: int, start: int = 0) -> np.ndarray:
+    """Indices (sorted) of ``k`` farthest-point samples of ``points (N, 3)``, from ``points[start]``."""
+    n = len(points)
+    if k >= n:
+        return np.arange(n)
+    chosen = np.zeros(k, dtype=np.int64)
+    chosen[0] = start
+    d = np.linalg.norm(points - points[start], axis=1)
+    for i in range(1, k):
+        chosen[i] = int(np.argmax(d))
+        d = np.minimum(d, np.linalg.norm(points - points[chosen[i]], axis=1))
+    return np.sort(chosen)

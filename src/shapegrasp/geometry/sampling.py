@@ -29,6 +29,7 @@ __all__ = [
     "top_down_poses",
     "fibonacci_init",
     "gaussian_mixture_init",
+    "surface_init",
 ]
 
 
@@ -165,3 +166,43 @@ def gaussian_mixture_init(
     dq = quat.from_axis_angle(axis, angle)
     q = quat.normalize(quat.multiply(quat.normalize(mu[:, 3:]), dq))
     return torch.cat([mu[:, :3] + dt, q], dim=-1)
+
+
+def surface_init(
+    points: Float[Tensor, "N 3"],
+    normals: Float[Tensor, "N 3"],
+    n: int,
+    start: int = 0,
+    max_tilt: float = 0.85,
+    inset: float = 0.003,
+) -> Float[Tensor, "n 7"]:
+    """``n`` TCP poses anchored on the object's surface: a hand straddling the surface there.
+
+    Anchors are farthest-point samples (from ``points[start]``) of the points whose normal is at
+    most ``max_tilt`` (cos) from horizontal-or-below upright, i.e. walls, rims, handles and sides
+    rather than tops. At an anchor with normal ``n`` the closing axis (+y) is ``±n`` (alternating,
+    for hands whose two sides differ), the approach (+z) is straight down made perpendicular to
+    it, and the TCP sits ``inset`` metres inside the surface: one finger on the seen side, one
+    behind it — the rim of a bowl, the handle of a mug, the side of a marker lying down. Fewer
+    than ``n`` usable points give fewer poses.
+    """
+    ok = normals[:, 2].abs() < max_tilt
+    idx_ok = ok.nonzero().squeeze(-1)
+    if idx_ok.numel() == 0 or n <= 0:
+        return torch.zeros(0, 7, dtype=points.dtype, device=points.device)
+    from shapegrasp.geometry.cloud import farthest_point_indices
+
+    cand = points[idx_ok]
+    first = int((idx_ok == start).nonzero().squeeze(-1)[0]) if bool((idx_ok == start).any()) else 0
+    pick = torch.as_tensor(farthest_point_indices(cand.detach().cpu().double().numpy(), n, first), device=points.device)
+    a, nrm = cand[pick], normals[idx_ok][pick]  # (k, 3)
+    sign = torch.where(torch.arange(len(pick), device=points.device) % 2 == 0, 1.0, -1.0).to(points.dtype)
+    y = nrm * sign[:, None]
+    down = torch.zeros_like(y)
+    down[:, 2] = -1.0
+    z = down - (down * y).sum(-1, keepdim=True) * y
+    z = z / z.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    x = torch.linalg.cross(y, z)
+    R = torch.stack([x, y, z], dim=-1)  # columns x, y, z
+    q = quat.from_rotmat(R)
+    return torch.cat([a - inset * nrm, q], dim=-1)

@@ -29,6 +29,7 @@ __all__ = [
 ]
 
 TABLE_HEIGHT = 0.005  # metres: points at most this far above the table top are table (thesis §3.3.4)
+MIN_TABLE_HEIGHT = 0.002  # metres: the lowest object/table cut the adaptive rule uses (thin objects)
 
 
 def _rng(seed: int | np.random.Generator | None) -> np.random.Generator:
@@ -201,7 +202,7 @@ def split_table(
     plane: tuple[np.ndarray, float] | None = None,
     *,
     threshold: float = 0.005,
-    height: float = TABLE_HEIGHT,
+    height: float | None = None,
     iterations: int = 256,
     min_inlier_fraction: float = 0.1,
     min_span_ratio: float = 1.2,
@@ -217,7 +218,12 @@ def split_table(
         plane: a known table ``(normal, d)``; None detects it with :func:`fit_plane_ransac`.
         threshold: RANSAC inlier distance, metres.
         height: points more than this above the plane are the object; points within it of the
-            plane (either side) are the table; the rest (below the table) are dropped.
+            plane (either side) are the table; the rest (below the table) are dropped. None
+            (default) adapts it to the table's own noise: four robust standard deviations of the
+            heights of the points near the plane, between :data:`MIN_TABLE_HEIGHT` (2 mm, so that
+            a 3 mm card or a lying pen is not taken for table) and :data:`TABLE_HEIGHT` (5 mm, the
+            thesis's cut). Points above the cut with fewer than two neighbours above it within
+            9 mm are table noise, not object.
         iterations: RANSAC hypotheses.
         min_inlier_fraction: a detected plane must hold at least this share of the points.
         min_span_ratio: and its inliers must reach this many times further than the object's
@@ -245,8 +251,23 @@ def split_table(
     if orient:
         normal, d = orient_plane(normal, d, pts, viewpoint)
     h = pts @ normal - d  # (N,) signed heights
-    above = h > height
-    table = np.abs(h) <= height
+    if height is None:
+        # Below the plane there is only table noise (objects are above it): its spread, from the
+        # median of the half-normal |h| of those points, is the table's noise whatever stands on it.
+        below = -h[(h < 0) & (h >= -TABLE_HEIGHT)]
+        sigma = 1.4826 * float(np.median(below)) if len(below) >= 20 else TABLE_HEIGHT
+        height = float(np.clip(4.0 * sigma, MIN_TABLE_HEIGHT, TABLE_HEIGHT))
+        above = h > height
+        low = above & (h <= TABLE_HEIGHT)
+        if low.any():
+            from scipy.spatial import cKDTree
+
+            idx = np.flatnonzero(above)
+            counts = cKDTree(pts[idx]).query_ball_point(pts[np.flatnonzero(low)], r=0.009, return_length=True)
+            above[np.flatnonzero(low)[counts < 3]] = False  # itself and fewer than two neighbours: noise
+    else:
+        above = h > height
+    table = (np.abs(h) <= max(height, TABLE_HEIGHT)) & ~above
     if cluster_radius is not None and above.sum() > 1:
         idx = np.flatnonzero(above)
         lo, hi = pts.min(axis=0), pts.max(axis=0)

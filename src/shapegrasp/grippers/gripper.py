@@ -27,7 +27,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from shapegrasp.errors import GripperError
-from shapegrasp.geometry.cloud import voxel_downsample
+from shapegrasp.geometry.cloud import farthest_point_indices, voxel_downsample
 from shapegrasp.geometry.grid import GridSpec, trilinear
 from shapegrasp.grippers.description import GripperDescription, load_description
 from shapegrasp.grippers.model import GeomPart, hand_model, joint_qpos, preshape_parts
@@ -165,19 +165,6 @@ def _free_width(p: Preshape, spec: GridSpec) -> float:
     while hi < len(ys) - 1 and free[hi + 1]:
         hi += 1
     return float(ys[hi] - ys[lo])
-
-
-def farthest_point_indices(points: np.ndarray, k: int) -> np.ndarray:
-    """Indices of ``k`` farthest-point samples of ``points (N, 3)``, starting from the first point."""
-    n = len(points)
-    if k >= n:
-        return np.arange(n)
-    chosen = np.zeros(k, dtype=np.int64)
-    d = np.linalg.norm(points - points[0], axis=1)
-    for i in range(1, k):
-        chosen[i] = int(np.argmax(d))
-        d = np.minimum(d, np.linalg.norm(points - points[chosen[i]], axis=1))
-    return np.sort(chosen)
 
 
 def _stack(g: Gripper, device: torch.device, dtype: torch.dtype, max_inner: int | None = None) -> GripperTensors:

@@ -230,15 +230,16 @@ def prepare(
         if len(pts) < MIN_OBJECT_POINTS:
             raise CloudError(f"the crop box keeps only {len(pts)} of {n_input} points; check its bounds (metres, cloud frame)")
 
-    # One cheap downsample first: everything after works on a few thousand points.
-    pts = fast_voxel_downsample(pts, voxel)  # (V, 3)
-
-    split = None
+    # The table plane first: RANSAC on a cheap downsample, a known plane, or z = 0.
+    plane = None
     if isinstance(table, str):
         if table == "auto":
-            split = split_table(pts, viewpoint=vp, seed=rng, cluster_radius=cluster_radius)
+            coarse = fast_voxel_downsample(pts, voxel)
+            found = split_table(coarse, viewpoint=vp, seed=rng, cluster_radius=cluster_radius)
+            if found is not None:
+                plane = (found.normal, found.d)
         elif table == "z0":
-            split = split_table(pts, plane=(np.array([0.0, 0.0, 1.0]), 0.0), orient=False, cluster_radius=cluster_radius)
+            plane = (np.array([0.0, 0.0, 1.0]), 0.0)
         elif table != "none":
             raise ConfigError(f"unknown table mode {table!r}; use auto, none, z0 or a (normal, d) plane")
     else:
@@ -250,24 +251,43 @@ def prepare(
             raise ConfigError("a table plane must be (normal (3,), d) with normal . p = d on the table") from None
         if not np.linalg.norm(normal) > 0:
             raise ConfigError("the table plane's normal is zero")
-        split = split_table(pts, plane=(normal, d), viewpoint=vp, cluster_radius=cluster_radius)
+        scale = np.linalg.norm(normal)
+        normal, d = normal / scale, d / scale
+        if vp is not None and vp @ normal - d < 0:  # the sensor looks down at the table
+            normal, d = -normal, -d
+        plane = (normal, d)
 
-    if split is None:
-        obj_plan, table_plan = pts, pts[:0]
+    if plane is None:
+        obj_plan = fast_voxel_downsample(pts, voxel)
+        table_plan = obj_plan[:0]
         T_cloud_plan = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
         vp_plan = vp
     else:
-        obj = pts[split.object_mask]
+        # Every point into a table frame (z = height above the table top), then one downsample on a
+        # grid whose cells straddle the table top (z in ±voxel/2): the table's points share one
+        # layer of cells and average out their noise, so a 3 mm card stands clear of it (a grid
+        # with a cell border on the table top splits its noise into two layers ±0.7 mm apart).
+        normal, d = plane
+        basis = plane_basis(normal)  # (3, 3) columns x, y, z (up)
+        foot = pts.mean(axis=0)
+        foot = foot - (foot @ normal - d) * normal
+        _, R0 = _pose_from_frame(basis, foot)
+        local = (pts - foot) @ R0  # (N, 3) table frame
+        local[:, 2] += 0.5 * voxel
+        vox = fast_voxel_downsample(local, voxel)
+        vox[:, 2] -= 0.5 * voxel
+        split = split_table(vox, plane=(np.array([0.0, 0.0, 1.0]), 0.0), orient=False, cluster_radius=cluster_radius)
+        obj = vox[split.object_mask]
         if len(obj) < MIN_OBJECT_POINTS:
             raise CloudError(
                 f"only {len(obj)} points ({voxel * 1000:g} mm voxels) above the table; is the object cropped out?"
             )
-        basis = plane_basis(split.normal)  # (3, 3) columns x, y, z (up)
-        centroid = obj.mean(axis=0)
-        origin = centroid - (centroid @ split.normal - split.d) * split.normal  # on the table top
+        # The planning frame: the same axes, its origin under the object's centroid.
+        shift = np.array([obj[:, 0].mean(), obj[:, 1].mean(), 0.0])
+        origin = foot + R0 @ shift
         T_cloud_plan, R = _pose_from_frame(basis, origin)
-        obj_plan = (obj - origin) @ R  # (N, 3), p_plan = Rᵀ (p_cloud - t)
-        table_plan = (pts[split.table_mask] - origin) @ R  # (T, 3)
+        obj_plan = obj - shift
+        table_plan = vox[split.table_mask] - shift
         vp_plan = None if vp is None else (vp - origin) @ R
 
     if len(obj_plan) < MIN_OBJECT_POINTS:
@@ -277,7 +297,7 @@ def prepare(
         object_points=obj_plan,
         scene_points=scene,
         T_cloud_plan=T_cloud_plan,
-        has_table=split is not None,
+        has_table=plane is not None,
         com=obj_plan.mean(axis=0),
         viewpoint=vp_plan,
         voxel=float(voxel),

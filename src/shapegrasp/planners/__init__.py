@@ -74,7 +74,8 @@ def plan(
         config: a config dataclass of the method, or a mapping of the fields to override.
         device: torch device (``cpu`` or ``cuda``).
         seed: seeds every random choice; seeded runs on the CPU are identical.
-        check_fit: refuse objects wider than the gripper's opening in every direction.
+        check_fit: refuse an object wider than the gripper's opening in every direction when no
+            grasp closes on any part of it (a rim, a handle, an edge).
 
     Returns:
         :class:`PlanResult` with grasps in the input cloud's frame, best first.
@@ -88,18 +89,37 @@ def plan(
     g = gripper if isinstance(gripper, Gripper) else load_gripper(gripper)
     if not isinstance(scene, PlanningInput):
         scene = prepare(np.asarray(scene, dtype=np.float64), table="auto", seed=seed)
-    if check_fit and scene.narrowest_width > g.max_opening:
-        raise ObjectError(
-            f"the object is {scene.narrowest_width * 100:.1f} cm across at its narrowest, wider than the "
-            f"{g.name} gripper's {g.max_opening * 100:.1f} cm opening; rescale it or choose a larger gripper"
-        )
     runner, build = _REGISTRY[method]
     if config is None or isinstance(config, dict):
         config = build(config)
     dev = torch.device(device)
     result = runner(scene, g, config, dev, int(seed))
     result.stats.setdefault("narrowest_width", float(scene.narrowest_width))
+    if check_fit and scene.narrowest_width > g.max_opening and not any(_closes_on_object(gr) for gr in result.grasps):
+        # Wider than the opening as a whole is no reason to refuse: rims, handles and edges fit.
+        # Refuse only when no grasp has any part of the object between its fingers.
+        raise ObjectError(
+            f"the object is {scene.narrowest_width * 100:.1f} cm across at its narrowest, wider than the "
+            f"{g.name} gripper's {g.max_opening * 100:.1f} cm opening, and no part of it fits between the fingers; "
+            "rescale it or choose a larger gripper"
+        )
     return result
+
+
+FIT_ALIGNMENT = 0.75  # cos: contact normals this close to the closing axis make a part that fits (inside a μ = 0.9 cone)
+
+
+def _closes_on_object(grasp: Grasp) -> bool:
+    """Whether a grasp closes on a part of the object: observed points between the fingers,
+    material in front of both, an observed first contact, and contact normals along the closing
+    axis (the corner of a box too big to grasp has them at 45°, a rim or a handle near 0°)."""
+    q = grasp.quality or {}
+    return (
+        q.get("region_points", 0.0) >= 4
+        and q.get("touch_sides", 0.0) >= 2
+        and q.get("seen_sides", 0.0) >= 1
+        and q.get("alignment", -1.0) >= FIT_ALIGNMENT
+    )
 
 
 def load_plan(path: str | Path) -> PlanResult:

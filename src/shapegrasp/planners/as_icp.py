@@ -29,7 +29,7 @@ from torch import Tensor
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.planners.config import ASICPConfig
 from shapegrasp.planners.icp import History, evaluate, lift_off_table, run_sgd
-from shapegrasp.planners.problem import Problem, build_problem
+from shapegrasp.planners.problem import Problem, problem_for
 from shapegrasp.planners.result import PlanResult
 from shapegrasp.planners.sgd_icp import finish
 
@@ -106,7 +106,7 @@ def svgd_update(pb: Problem, theta: Tensor, grad: Tensor, gamma: float, cfg: ASI
 
 def plan_as_icp(planning_input, gripper, cfg: ASICPConfig, device: torch.device, seed: int) -> PlanResult:
     t0 = time.perf_counter()
-    pb = build_problem(planning_input, gripper, cfg.init, cfg.collision_points, device, seed, standoff=cfg.standoff, max_inner=cfg.max_inner_points, occlusion_depth=cfg.occlusion_depth)
+    pb = problem_for(planning_input, gripper, cfg, device, seed)
     t1 = time.perf_counter()
     total = cfg.iterations
     ramp = max(cfg.batch_fraction * total, 1.0)

@@ -21,17 +21,17 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 from torch import Tensor
 
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.grippers.gripper import Gripper
 from shapegrasp.planners import register_method
+from shapegrasp.planners.contact import SYMMETRY_TOLERANCE, HandGeometry, estimate_normals, hand_geometry
 from shapegrasp.planners.config import AntipodalConfig, InitConfig, RandomConfig, config_from_dict, config_to_dict
 from shapegrasp.planners.icp import hand_min_z
 from shapegrasp.planners.problem import Problem, build_problem
-from shapegrasp.planners.result import PREGRASP_DISTANCE, PlanResult
-from shapegrasp.planners.select import Evaluation, clearance, free_in_order, matching_metrics, to_grasps
+from shapegrasp.planners.result import PlanResult
+from shapegrasp.planners.select import Evaluation, free_in_order, matching_metrics, to_grasps
 
 __all__ = [
     "HandGeometry",
@@ -46,84 +46,8 @@ __all__ = [
     "SYMMETRY_TOLERANCE",
 ]
 
-SYMMETRY_TOLERANCE = 0.005  # m: mean mismatch of S under a half turn about +z below which a hand is symmetric
-
-
 # ---------------------------------------------------------------------------------------------
-# geometry of the object and of the hand
-
-
-def estimate_normals(
-    points: np.ndarray, k: int = 12, viewpoint: np.ndarray | None = None, centroid: np.ndarray | None = None
-) -> np.ndarray:
-    """Unit surface normals ``(N, 3)`` of ``points (N, 3)`` by PCA over the ``k`` nearest neighbours.
-
-    Orientation: towards ``viewpoint`` where it is known (what a single view sees faces the sensor;
-    GPD's rule), except at grazing angles (|cos| < 0.1), and otherwise away from ``centroid``
-    (default: the points' mean). Pass no viewpoint for clouds merged from several views.
-    """
-    pts = np.asarray(points, dtype=np.float64)
-    k = int(min(max(k, 3), len(pts)))
-    _, idx = cKDTree(pts).query(pts, k=k, workers=-1)  # (N, k)
-    nb = pts[idx] - pts[idx].mean(axis=1, keepdims=True)  # (N, k, 3)
-    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))  # ascending eigenvalues
-    n = vecs[:, :, 0]  # (N, 3) direction of least spread
-    c = pts.mean(axis=0) if centroid is None else np.asarray(centroid, dtype=np.float64)
-    sign = np.sign(((pts - c) * n).sum(axis=1))
-    if viewpoint is not None:
-        to_v = np.asarray(viewpoint, dtype=np.float64) - pts
-        cos_v = (to_v * n).sum(axis=1) / np.maximum(np.linalg.norm(to_v, axis=1), 1e-12)
-        sign = np.where(np.abs(cos_v) >= 0.1, np.sign(cos_v), sign)
-    sign[sign == 0] = 1.0
-    return n * sign[:, None]
-
-
-@dataclass
-class HandGeometry:
-    """The closing region of every preshape, in its TCP frame (metres), measured from S.
-
-    The region between the fingers is the box ``x_lo..x_hi × y_minus..y_plus × z_palm..z_tip``.
-    """
-
-    opening: Tensor  # (P,) distance between the inner finger surfaces along y
-    y_minus: Tensor  # (P,) inner surface of the -y finger(s)
-    y_plus: Tensor  # (P,) inner surface of the +y finger(s)
-    x_lo: Tensor  # (P,) extent of the finger pads along x
-    x_hi: Tensor  # (P,)
-    z_palm: Tensor  # (P,) palm surface along the approach axis
-    z_tip: Tensor  # (P,) fingertips
-    centre: Tensor  # (P, 3) middle of the opening at the TCP's depth: (x, y, 0)
-    symmetric: Tensor  # (P,) bool: S looks the same after a half turn about the approach axis
-
-
-def hand_geometry(gripper: Gripper, device: torch.device, dtype: torch.dtype = torch.float32) -> HandGeometry:
-    """Measure each preshape's opening and closing region from its inner surface S.
-
-    The finger pads are the points of S whose normals face along ∓y (|n_y| > 0.5); the opening is
-    the distance between the median y of the pads on either side of the TCP. A side without pads
-    falls back to the extent of S. Three-finger hands are measured the same way: they are treated
-    as parallel grippers closing along +y. A preshape is symmetric when S turned half a turn about
-    the approach axis through the middle of the opening lies within ``SYMMETRY_TOLERANCE`` (mean
-    nearest-neighbour distance) of itself: the Franka Hand is (about 1.5 mm), the three-finger
-    hands are not (9 to 26 mm).
-    """
-    rows, symmetric = [], []
-    for p in gripper.preshapes:
-        S, n = p.points_S - p.tcp, p.normals_S  # TCP frame
-        plus = (n[:, 1] < -0.5) & (S[:, 1] > 0)
-        minus = (n[:, 1] > 0.5) & (S[:, 1] < 0)
-        y_plus = float(np.median(S[plus, 1])) if plus.any() else float(S[:, 1].max())
-        y_minus = float(np.median(S[minus, 1])) if minus.any() else float(S[:, 1].min())
-        pads = plus | minus if (plus | minus).any() else np.ones(len(S), bool)
-        x_lo, x_hi = np.percentile(S[pads, 0], [5.0, 95.0])
-        rows.append([y_plus - y_minus, y_minus, y_plus, x_lo, x_hi, S[:, 2].min(), S[pads, 2].max()])
-        mid = np.array([0.5 * (x_lo + x_hi), 0.5 * (y_plus + y_minus), 0.0])
-        d, _ = cKDTree(S - mid).query((S - mid) * np.array([-1.0, -1.0, 1.0]))
-        symmetric.append(bool(d.mean() <= SYMMETRY_TOLERANCE))
-    a = torch.as_tensor(np.asarray(rows, dtype=np.float64), dtype=dtype, device=device)  # (P, 7)
-    centre = torch.stack([0.5 * (a[:, 3] + a[:, 4]), 0.5 * (a[:, 1] + a[:, 2]), torch.zeros_like(a[:, 0])], dim=-1)
-    sym = torch.as_tensor(symmetric, device=device)
-    return HandGeometry(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6], centre, sym)
+# geometry of the object and of the hand: shapegrasp.planners.contact
 
 
 def front_height_map(pb: Problem, margin: float) -> Tensor:

@@ -17,6 +17,7 @@ from shapegrasp.errors import ConfigError
 
 __all__ = [
     "InitConfig",
+    "RankingConfig",
     "SGDICPConfig",
     "ASICPConfig",
     "AntipodalConfig",
@@ -35,12 +36,43 @@ class InitConfig:
     method: str = "fibonacci"  # "fibonacci" (quarter sphere + top-down) or "gmm" (Gaussian mixture)
     per_preshape: int = 30  # initial poses per preshape; Table 4.1: (100 - 6) / 4 + 6 ≈ 30
     top_down: int = 6  # of which straight top-down poses (Table 4.1)
+    surface: int = 0  # of which anchored on the object's walls, rims and handles (sampling.surface_init)
     clearance: float = 0.04  # TCP starts this far outside the object's bounding sphere, m
     min_elevation_deg: float = 10.0  # lowest approach elevation above the table, degrees
     facing: tuple[float, float, float] | None = None  # robot direction in the planning frame; None: towards the viewpoint, else -x
     gmm_means: tuple[tuple[float, ...], ...] = ()  # mixture means, flange poses (x y z qw qx qy qz) in the planning frame
     gmm_std_translation: float = 0.02  # m
     gmm_std_rotation_deg: float = 15.0  # degrees
+
+
+@dataclass(frozen=True)
+class RankingConfig:
+    """How the collision-free candidates are ordered (docs/PLANNERS.md, "Ranking").
+
+    ``loss`` is the thesis's rule (argmin of the matching loss). ``contacts`` scores what the
+    fingers will close on (:mod:`shapegrasp.planners.contact`):
+
+        score = − w_rms · rms/cm + w_top_down · cos(approach, down) − w_com · |TCP − CoM|/cm
+                + w_points · ln(1 + points between the fingers) + w_alignment · alignment
+                + w_touch · [material in front of both fingers]
+
+    and demotes, below every grasp that passes, those that will close on air: fewer than
+    ``min_region_points`` observed points between the fingers, fewer than ``min_seen_sides``
+    finger sides whose first contact is an observed point (the rest is occlusion shadow), or a
+    match worse than ``max_rms``. The weights are a logistic fit of the harness's outcomes for
+    the top five grasps of 256 plans on household-val (docs/PLANNERS.md), rounded.
+    """
+
+    method: str = "contacts"  # "contacts" or "loss"
+    w_rms: float = 1.1  # per cm of rms matching error (S to R)
+    w_top_down: float = 2.0  # per unit cos of the angle between the approach and straight down
+    w_com: float = 0.1  # per cm between the TCP and the CoM estimate
+    w_points: float = 0.35  # per unit ln(1 + observed object points between the fingers)
+    w_alignment: float = 0.35  # per unit cos between the closing axis and the contact normals
+    w_touch: float = 1.7  # both finger sides have material in front of them
+    max_rms: float = 0.03  # m: a match worse than this is demoted
+    min_region_points: int = 4  # observed object points between the fingers, fewer: demoted
+    min_seen_sides: int = 1  # finger sides whose first contact is an observed point, fewer: demoted
 
 
 @dataclass(frozen=True)
@@ -54,7 +86,7 @@ class SGDICPConfig:
     w_ct: float = 0.97  # weight of L_ct (eq. 3.2)
     batch_ramp: int = 20  # mini-batch m = min(k, ramp) / ramp · N (§3.4.1)
     convergence: float = 0.01  # ρ threshold on the relative loss change
-    table_clearance: float = 0.005  # hand lower than this above the table is lifted, m (Alg. 3.1 l.19)
+    table_clearance: float = 0.0015  # hand lower than this above the table is lifted, m (Alg. 3.1 l.19: 5 mm; lower lets fingertips pinch thin objects)
     table_step: float = 0.001  # lift per iteration, m (Alg. 3.1 l.20)
     collision_points: int = 256  # points of C drawn afresh each iteration for the in-loop collision test (all are used at the end)
     collision_margin: float = 0.0  # SDF below this counts as collision, m
@@ -63,6 +95,8 @@ class SGDICPConfig:
     max_grasps: int = 50  # ranked grasps returned (0: every collision-free particle)
     clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
     occlusion_depth: float = 0.02  # single views: assume material this far behind each seen point along its camera ray, m (0: off)
+    com_radius: float | None = 0.04  # m: L_com saturates beyond this (None: the thesis's quadratic everywhere)
+    ranking: RankingConfig = field(default_factory=RankingConfig)
     init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=16, top_down=4))
 
 
@@ -87,7 +121,7 @@ class ASICPConfig:
     prior_kappa: float = 1.0  # von Mises concentration around each particle's initial rotation
     bandwidth_translation: float | None = None  # RBF h, m²; None: median heuristic
     bandwidth_rotation: float | None = None  # rotation kernel h on 1 - |q·q'|; None: median heuristic
-    table_clearance: float = 0.005
+    table_clearance: float = 0.0015  # as SGD-ICP
     table_step: float = 0.001
     collision_points: int = 256  # points of C drawn afresh each iteration for the in-loop collision test
     collision_margin: float = 0.0
@@ -96,6 +130,8 @@ class ASICPConfig:
     max_grasps: int = 50  # ranked grasps returned (0: every collision-free particle)
     clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
     occlusion_depth: float = 0.02  # single views: assume material this far behind each seen point along its camera ray, m (0: off)
+    com_radius: float | None = 0.04  # m: L_com saturates beyond this (None: the thesis's quadratic everywhere)
+    ranking: RankingConfig = field(default_factory=RankingConfig)
     init: InitConfig = field(default_factory=InitConfig)
 
     @property
@@ -260,13 +296,20 @@ def _validate(cfg: Any) -> None:
     init = cfg.init
     if init.method not in ("fibonacci", "gmm"):
         raise ConfigError(f"init.method must be 'fibonacci' or 'gmm', got {init.method!r}")
-    if init.per_preshape < 1 or init.top_down < 0 or init.top_down > init.per_preshape:
-        raise ConfigError("init.per_preshape must be >= 1 and init.top_down between 0 and per_preshape")
+    if init.per_preshape < 1 or init.top_down < 0 or init.surface < 0 or init.top_down + init.surface > init.per_preshape:
+        raise ConfigError("init.per_preshape must be >= 1 and init.top_down + init.surface between 0 and per_preshape")
     if init.method == "gmm" and not init.gmm_means:
         raise ConfigError("init.method 'gmm' needs init.gmm_means (flange poses x y z qw qx qy qz)")
     for m in init.gmm_means:
         if len(m) != 7:
             raise ConfigError("each init.gmm_means entry needs 7 numbers (x y z qw qx qy qz)")
+    rk = getattr(cfg, "ranking", None)
+    if rk is not None:
+        if rk.method not in ("contacts", "loss"):
+            raise ConfigError(f"ranking.method must be 'contacts' or 'loss', got {rk.method!r}")
+        _non_negative(rk, "max_rms", "min_region_points", "min_seen_sides", "w_rms", "w_top_down", "w_com", "w_points", "w_alignment", "w_touch")
+    if getattr(cfg, "com_radius", None) is not None and not cfg.com_radius > 0:
+        raise ConfigError(f"com_radius must be positive or null, got {cfg.com_radius!r}")
     iters = getattr(cfg, "iterations", 0)
     if iters < 1:
         raise ConfigError("the number of iterations must be at least 1")

@@ -63,7 +63,7 @@ def evaluate(
         mb = w * keep
         w = torch.where(mb.sum(1, keepdim=True) > 0, mb, w)  # never an empty batch
     R = Q.to_rotmat(theta[:, 3:])  # (J, 3, 3), shared by every term below
-    loss, loss_ct, grad = matching_loss_and_grad(theta, S, w, pb.field, pb.com, w_com, w_ct, R)
+    loss, loss_ct, grad = matching_loss_and_grad(theta, S, w, pb.field, pb.com, w_com, w_ct, R, pb.com_radius)
     near = (theta[:, :3] - pb.com).norm(dim=-1) < pb.obj_radius + pb.hand_radius[pb.preshape] + 0.01
     col = collide(theta, pb.preshape, pb.tcp, pb.collision_batch(), pb.sdf, pb.nn, pb.S_grip, active=near, margin=margin, R_all=R)
     colliding = col.colliding

@@ -214,11 +214,17 @@ def matching_loss_and_grad(
     w_com: float,
     w_ct: float,
     R: Tensor | None = None,
+    com_radius: float | None = None,
 ) -> tuple[Float[Tensor, "J"], Float[Tensor, "J"], Float[Tensor, "J 7"]]:
     """``L = w_com L_com + w_ct L_ct`` (eq. 3.2 / 4.2) and the gradient of ``½ L`` (eqs. 3.5-3.6).
 
     ``S`` is each particle's inner-surface cloud in its TCP frame, so the TCP is the origin and
     ``L_com = ‖t − CoM‖²`` (eq. 3.4). ``weights`` select the mini-batch of pairs (zero = unused).
+
+    ``com_radius`` (m) makes the CoM term saturate: ``L_com = r² (1 − exp(−‖t − CoM‖² / r²))``,
+    the thesis's quadratic near the CoM, flat far from it. On an object wider than the hand the
+    CoM cannot be reached, and the quadratic would drag every particle off the rim or handle it
+    matches towards the middle of the object (a bowl: into the air above its bottom).
 
     Returns:
         total loss ``(J,)``, contact loss ``L_ct (J,)``, gradient ``(J, 7)``.
@@ -229,9 +235,15 @@ def matching_loss_and_grad(
     wn = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
     L_ct = (wn * (e * e).sum(-1)).sum(1)
     e_com = theta[:, :3] - com  # TCP - CoM
-    L_com = (e_com * e_com).sum(-1)
+    d2 = (e_com * e_com).sum(-1)
+    if com_radius is None:
+        L_com, g_com = d2, e_com
+    else:
+        r2 = com_radius * com_radius
+        fall = torch.exp(-d2 / r2)
+        L_com, g_com = r2 * (1.0 - fall), e_com * fall[:, None]
     g = pair_grad(theta, S, e, wn * w_ct)
-    g[:, :3] += w_com * e_com
+    g[:, :3] += w_com * g_com
     return w_com * L_com + w_ct * L_ct, L_ct, g
 
 

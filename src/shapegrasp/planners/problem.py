@@ -20,7 +20,7 @@ from shapegrasp.grippers.gripper import Gripper
 from shapegrasp.planners.config import InitConfig
 from shapegrasp.planners.matching import ObjectField, StackedField
 
-__all__ = ["Problem", "build_problem", "initial_tcp_poses", "facing_direction", "shadow_points"]
+__all__ = ["Problem", "build_problem", "problem_for", "initial_tcp_poses", "facing_direction", "shadow_points"]
 
 
 @dataclass
@@ -55,10 +55,23 @@ class Problem:
     generator: torch.Generator
     device: torch.device
     dtype: torch.dtype
+    shadow: Tensor | None = None  # (Ms, 3) occlusion shadow behind R (single views), also part of C
+    viewpoint: np.ndarray | None = None  # (3,) sensor position, planning frame
+    com_radius: float | None = None  # m: the CoM term saturates beyond this (None: the thesis's quadratic)
 
     @property
     def J(self) -> int:
         return self.P * self.n
+
+    def object_normals(self) -> Tensor:
+        """``(N, 3)`` unit normals of R (PCA, facing the sensor when it is known); computed once."""
+        if "_normals" not in self.__dict__:
+            from shapegrasp.planners.contact import estimate_normals
+
+            R = self.object_points.detach().cpu().numpy().astype(np.float64)
+            n = estimate_normals(R, 12, viewpoint=self.viewpoint, centroid=self.com.detach().cpu().numpy().astype(np.float64))
+            self.__dict__["_normals"] = torch.as_tensor(n, dtype=self.dtype, device=self.device)
+        return self.__dict__["_normals"]
 
     def collision_batch(self) -> Tensor:
         """A fresh random subset of the collision points (``col_count`` of them)."""
@@ -87,17 +100,25 @@ def initial_tcp_poses(
     facing: tuple[float, float, float],
     tcp: Tensor,
     generator: torch.Generator,
+    surface: tuple[Tensor, Tensor] | None = None,
 ) -> Tensor:
     """``(n, 7)`` TCP-frame start poses shared by every preshape.
 
-    Fibonacci: TCP on a sphere of ``radius`` around the CoM, approaching it. Gaussian mixture: the
-    user's means are flange poses; they are moved to the TCP of the first preshape.
+    Fibonacci: TCP on a sphere of ``radius`` around the CoM, approaching it, with ``init.surface``
+    of them anchored on the object instead (:func:`~shapegrasp.geometry.sampling.surface_init` on
+    ``surface = (points, normals)``). Gaussian mixture: the user's means are flange poses; they are
+    moved to the TCP of the first preshape.
     """
     n = init.per_preshape
     if init.method == "fibonacci":
-        return sampling.fibonacci_init(
+        anchored = None
+        if init.surface > 0 and surface is not None:
+            anchored = sampling.surface_init(surface[0], surface[1], init.surface, start=int(torch.randint(len(surface[0]), (1,), generator=generator)))
+            n = n - len(anchored)
+        fib = sampling.fibonacci_init(
             n, com, radius, 0.0, n_top_down=init.top_down, facing=facing, min_elevation=math.radians(init.min_elevation_deg)
         )
+        return fib if anchored is None else torch.cat([fib, anchored.to(fib.dtype)])
     means = torch.as_tensor(init.gmm_means, dtype=com.dtype, device=com.device)  # (M, 7) flange poses
     means = torch.cat([means[:, :3] + Q.rotate(Q.normalize(means[:, 3:]), tcp[0].expand(len(means), 3)), Q.normalize(means[:, 3:])], -1)
     return sampling.gaussian_mixture_init(
@@ -131,6 +152,7 @@ def build_problem(
     standoff: float = 0.0,
     max_inner: int | None = None,
     occlusion_depth: float = 0.0,
+    com_radius: float | None = None,
 ) -> Problem:
     """Move the inputs to ``device`` and set up the particles.
 
@@ -166,6 +188,7 @@ def build_problem(
     # the hand's extreme points, so the points above it are enough. Each iteration draws a fresh
     # subset (a mini-batch for the collision test); the final check uses all of C.
     viewpoint = getattr(planning_input, "viewpoint", None)
+    shadow = None
     if occlusion_depth > 0 and viewpoint is not None:
         shadow = shadow_points(R_np, np.asarray(viewpoint, dtype=np.float64), occlusion_depth, planning_input.voxel)
         if planning_input.has_table:
@@ -177,11 +200,18 @@ def build_problem(
     com = torch.as_tensor(com_np, dtype=dtype, device=device)
     facing = facing_direction(init, getattr(planning_input, "viewpoint", None), com_np)
     radius = obj_radius + init.clearance
-    theta_n = initial_tcp_poses(init, com.cpu().to(torch.float64), radius, facing, tcp.cpu().to(torch.float64), gen)
+    normals = None
+    if init.surface > 0:
+        from shapegrasp.planners.contact import estimate_normals
+
+        vp = None if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
+        normals = estimate_normals(R_np, 12, viewpoint=vp, centroid=com_np)
+    surface = None if normals is None else (torch.as_tensor(R_np), torch.as_tensor(normals))
+    theta_n = initial_tcp_poses(init, com.cpu().to(torch.float64), radius, facing, tcp.cpu().to(torch.float64), gen, surface)
     n = theta_n.shape[0]
     theta0 = theta_n.to(device=device, dtype=dtype).repeat(P, 1)  # (P * n, 7), preshape-major
     preshape = torch.arange(P, device=device).repeat_interleave(n)
-    return Problem(
+    pb = Problem(
         gripper=gripper,
         P=P,
         n=n,
@@ -210,4 +240,26 @@ def build_problem(
         generator=gen,
         device=device,
         dtype=dtype,
+        shadow=None if shadow is None else torch.as_tensor(shadow, dtype=dtype, device=device),
+        viewpoint=None if viewpoint is None else np.asarray(viewpoint, dtype=np.float64),
+        com_radius=com_radius,
+    )
+    if normals is not None:
+        pb.__dict__["_normals"] = torch.as_tensor(normals, dtype=dtype, device=device)
+    return pb
+
+
+def problem_for(planning_input, gripper: Gripper, cfg, device: torch.device, seed: int) -> Problem:
+    """:func:`build_problem` with the options of a planner config (SGD-ICP, AS-ICP, hybrid)."""
+    return build_problem(
+        planning_input,
+        gripper,
+        cfg.init,
+        cfg.collision_points,
+        device,
+        seed,
+        standoff=cfg.standoff,
+        max_inner=cfg.max_inner_points,
+        occlusion_depth=cfg.occlusion_depth,
+        com_radius=getattr(cfg, "com_radius", None),
     )

@@ -46,6 +46,11 @@ class Grasp:
         tcp: tool centre point in the cloud frame (3,), m.
         energy: learned energy of the grasp (energy-based methods), else None.
         particle: index of the particle that produced the grasp.
+        quality: what the fingers close on (:mod:`shapegrasp.planners.contact`): object points
+            between the fingers (``region_points``, observed; ``region_shadow``, assumed behind the
+            visible surface), finger sides touching observed points (``seen_sides``) or any
+            material (``touch_sides``), the contact normals' alignment with the closing axis, the
+            width squeezed and the preshape's opening (m).
     """
 
     pose: np.ndarray
@@ -60,6 +65,7 @@ class Grasp:
     tcp: np.ndarray
     energy: float | None = None
     particle: int = -1
+    quality: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -75,6 +81,7 @@ class Grasp:
             "score": _f(self.score),
             "energy": _f(self.energy),
             "particle": int(self.particle),
+            "quality": {str(k): _f(v) for k, v in self.quality.items()},
         }
 
     @staticmethod
@@ -93,6 +100,7 @@ class Grasp:
             tcp=np.asarray(d.get("tcp", d["pose"][:3]), dtype=np.float64),
             energy=None if d.get("energy") is None else float(d["energy"]),
             particle=int(d.get("particle", -1)),
+            quality={str(k): (float("nan") if v is None else float(v)) for k, v in (d.get("quality") or {}).items()},
         )
 
 

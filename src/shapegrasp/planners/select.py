@@ -33,6 +33,7 @@ class Evaluation:
     com_distance: Tensor  # |TCP − CoM|, m
     clearance: Tensor  # smallest SDF over C (and height above the table), m
     free: Tensor  # bool: no point of C inside the hand and the hand above the table
+    score: Tensor | None = None  # ranking value, higher is better (None: minus the loss)
 
 
 def clearance(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int = 64) -> Tensor:
@@ -134,22 +135,67 @@ def free_in_order(
     return order[:checked][free[order[:checked]]][:limit], clear, free, checked
 
 
-def rank_particles(
-    pb: Problem, theta: Tensor, w_com: float, w_ct: float, max_grasps: int | None, pregrasp: bool = True, margin: float = 0.0
-) -> tuple[Tensor, Evaluation, int]:
-    """Collision-free particles in increasing loss, at most ``max_grasps`` of them.
+def ranking_score(ranking, loss: Tensor, matching_error: Tensor, com_distance: Tensor, contacts) -> Tensor:
+    """Ranking value of candidates (higher is better) under a :class:`RankingConfig`.
 
-    The exact test (:func:`grasp_free`) runs lazily in order of increasing loss until enough free
-    particles are found.
+    ``loss``: minus the loss. ``contacts``: the linear grasp score of :class:`RankingConfig`, each
+    failed check demoting a candidate by one tier (1000), so that a plan still returns its best
+    guesses when no candidate passes everything.
+    """
+    if ranking is None or ranking.method == "loss":
+        return -loss
+    dt = loss.dtype
+    rms = matching_error.clamp_min(0.0).sqrt()
+    c = contacts
+    score = (
+        -ranking.w_rms * rms * 100.0
+        + ranking.w_top_down * c.top_down
+        - ranking.w_com * com_distance * 100.0
+        + ranking.w_points * torch.log1p(c.region_seen)
+        + ranking.w_alignment * c.alignment
+        + ranking.w_touch * (c.touch_sides >= 2).to(dt)
+    )
+    fails = (
+        (rms > ranking.max_rms).to(dt)
+        + (c.region_seen < ranking.min_region_points).to(dt)
+        + (c.seen_sides < ranking.min_seen_sides).to(dt)
+    )
+    return score - 1e3 * fails
+
+
+def rank_particles(
+    pb: Problem,
+    theta: Tensor,
+    w_com: float,
+    w_ct: float,
+    max_grasps: int | None,
+    pregrasp: bool = True,
+    margin: float = 0.0,
+    ranking=None,
+) -> tuple[Tensor, Evaluation, int]:
+    """Collision-free particles, best first, at most ``max_grasps`` of them.
+
+    Candidates are ordered by :func:`ranking_score` (the thesis: increasing loss); the exact test
+    (:func:`grasp_free`) runs lazily in that order until enough free particles are found.
 
     Returns:
         particle indices (best first), the :class:`Evaluation` of all particles (clearance and
         freedom are valid for the checked ones), and how many were checked.
     """
     me, cd, loss = matching_metrics(pb, theta, w_com, w_ct)
-    by_loss = torch.argsort(loss, stable=True)
-    order, clear, free, checked = free_in_order(pb, theta, pb.preshape, by_loss, max_grasps, pregrasp, margin)
-    return order, Evaluation(loss, me, cd, clear, free), checked
+    contacts = None if ranking is None or ranking.method == "loss" else contacts_of(pb, theta, pb.preshape)
+    score = ranking_score(ranking, loss, me, cd, contacts)
+    by_score = torch.argsort(-score, stable=True)
+    order, clear, free, checked = free_in_order(pb, theta, pb.preshape, by_score, max_grasps, pregrasp, margin)
+    return order, Evaluation(loss, me, cd, clear, free, score), checked
+
+
+def contacts_of(pb: Problem, theta: Tensor, preshape: Tensor):
+    """:func:`~shapegrasp.planners.contact.grasp_contacts` of TCP-frame poses against R and its shadow."""
+    from shapegrasp.planners.contact import grasp_contacts, hand_geometry
+
+    hand = hand_geometry(pb.gripper, pb.device, pb.dtype)
+    return grasp_contacts(theta, preshape, hand, pb.object_points, pb.object_normals(), pb.shadow, pb.com)
 
 
 def tcp_to_flange(theta_tcp: Tensor, tcp: Tensor) -> Tensor:
@@ -178,6 +224,7 @@ def to_grasps(
     back = torch.tensor([0.0, 0.0, -PREGRASP_DISTANCE], dtype=torch.float64)
     pregrasp = tf.translate_along_local(flange, back)
     tcp_cloud = Q.rotate(T_cp[:, 3:], th[:, :3]) + T_cp[:, :3]
+    quality = contacts_of(pb, theta[order], pre).as_dicts(torch.arange(len(order), device=theta.device))
     out = []
     for i, j in enumerate(order.tolist()):
         p = pb.gripper.preshapes[int(pre[i])]
@@ -195,6 +242,7 @@ def to_grasps(
                 tcp=tcp_cloud[i].numpy(),
                 energy=None if energy is None else float(energy[j]),
                 particle=j,
+                quality=quality[i],
             )
         )
     return out

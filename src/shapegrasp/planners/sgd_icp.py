@@ -15,7 +15,7 @@ import torch
 
 from shapegrasp.planners.config import SGDICPConfig, config_to_dict
 from shapegrasp.planners.icp import History, run_sgd
-from shapegrasp.planners.problem import build_problem
+from shapegrasp.planners.problem import problem_for
 from shapegrasp.planners.result import PlanResult
 from shapegrasp.planners.select import rank_particles, to_grasps
 
@@ -24,7 +24,7 @@ __all__ = ["plan_sgd_icp"]
 
 def plan_sgd_icp(planning_input, gripper, cfg: SGDICPConfig, device: torch.device, seed: int) -> PlanResult:
     t0 = time.perf_counter()
-    pb = build_problem(planning_input, gripper, cfg.init, cfg.collision_points, device, seed, standoff=cfg.standoff, max_inner=cfg.max_inner_points, occlusion_depth=cfg.occlusion_depth)
+    pb = problem_for(planning_input, gripper, cfg, device, seed)
     t1 = time.perf_counter()
     hist = History()
     theta, converged = run_sgd(
@@ -50,8 +50,10 @@ def plan_sgd_icp(planning_input, gripper, cfg: SGDICPConfig, device: torch.devic
 def finish(method, pb, theta, converged, cfg, planning_input, times, hist, energy=None, extra_stats=None) -> PlanResult:
     """Rank the particles (lowest loss first among the collision-free ones) and package them."""
     t0, t1, t2 = times
-    order, ev, checked = rank_particles(pb, theta, cfg.w_com, cfg.w_ct, cfg.max_grasps, margin=cfg.clearance_margin)
-    score = -ev.loss
+    order, ev, checked = rank_particles(
+        pb, theta, cfg.w_com, cfg.w_ct, cfg.max_grasps, margin=cfg.clearance_margin, ranking=getattr(cfg, "ranking", None)
+    )
+    score = -ev.loss if ev.score is None else ev.score
     grasps = to_grasps(pb, theta, order, ev, score, planning_input.T_cloud_plan, energy=energy)
     t3 = time.perf_counter()
     stats = {

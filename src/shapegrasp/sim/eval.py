@@ -79,6 +79,7 @@ class EvalConfig:
     azimuth_jitter: float = 15.0  # deg, uniform ± around the camera azimuth per trial
     distance_jitter: float = 0.05  # m, uniform ± around the camera distance per trial
     full_points: int = 2048  # points of a full view
+    execute_top: int = 1  # also execute ranks 2..K of every plan (scored apart: top-1 vs best of the top K)
     seed: int = 0  # root seed of every random choice
     rescale: bool = True  # scale objects that do not fit the gripper
     fit_fraction: float = 0.8  # rescaled narrowest horizontal width = this × gripper max opening
@@ -96,6 +97,8 @@ class EvalConfig:
             raise ConfigError("at least one yaw orientation is needed")
         if self.view == "partial" and not self.elevations:
             raise ConfigError("at least one camera elevation is needed for partial views")
+        if self.execute_top < 1:
+            raise ConfigError(f"execute_top must be >= 1, got {self.execute_top}")
 
     @property
     def group_elevations(self) -> tuple[float | None, ...]:
@@ -231,7 +234,13 @@ class _Worker:
             obj, scale, fits = prepare_object(name, self.gripper, self.config.rescale, self.config.fit_fraction)
             self._scene = Scene(obj, self.gripper, self.config.sim)
             self._scene_name = name
-            self._scene_info = {"scale": scale, "fits_unscaled": fits, "mass": obj.mass, "split": object_split(name)}
+            self._scene_info = {
+                "scale": scale,
+                "fits_unscaled": fits,
+                "mass": obj.mass,
+                "split": object_split(name),
+                "category": obj.category,
+            }
         assert self._scene is not None
         return self._scene, self._scene_info
 
@@ -299,10 +308,33 @@ class _Worker:
             "preshape": g.preshape,
             "joints": {k: float(v) for k, v in g.joints.items()},
             "score": _finite(getattr(g, "score", None)),
+            "matching_error": _finite(getattr(g, "matching_error", None)),
+            "com_distance": _finite(getattr(g, "com_distance", None)),
+            "clearance": _finite(getattr(g, "clearance", None)),
+            "quality": {k: _finite(v) for k, v in (getattr(g, "quality", None) or {}).items()},
         }
         tr = run_trial(scene, np.asarray(g.pose, dtype=np.float64), dict(g.joints), spec.yaw, cfg.trial)
         rec.update(success=tr.success, lifted=tr.lifted, held=tr.held, survived_shake=tr.survived_shake, failure=tr.failure, detail=tr.detail)
         rec["sim"] = tr.to_dict()
+        if cfg.execute_top > 1:
+            # the next ranks, each from the same settled state: how much a better ranking could gain
+            top = [{"rank": 0, "success": tr.success, "failure": tr.failure, "score": rec["grasp"]["score"]}]
+            for k, gk in enumerate(grasps[1 : cfg.execute_top], start=1):
+                tk = run_trial(scene, np.asarray(gk.pose, dtype=np.float64), dict(gk.joints), spec.yaw, cfg.trial)
+                top.append(
+                    {
+                        "rank": k,
+                        "success": tk.success,
+                        "failure": tk.failure,
+                        "score": _finite(getattr(gk, "score", None)),
+                        "matching_error": _finite(getattr(gk, "matching_error", None)),
+                        "com_distance": _finite(getattr(gk, "com_distance", None)),
+                        "clearance": _finite(getattr(gk, "clearance", None)),
+                        "preshape": gk.preshape,
+                        "quality": {q: _finite(v) for q, v in (getattr(gk, "quality", None) or {}).items()},
+                    }
+                )
+            rec["top_k"] = top
         rec["wall_time"] = time.perf_counter() - t_start
         return rec
 

@@ -90,6 +90,10 @@ def summarize(records: list[dict[str, Any]], meta: dict[str, Any] | None = None)
             "failures": dict(Counter(r.get("failure") or "success" for r in rs)),
         }
     groups = group_success(records)
+    by_cat: dict[str, list[bool]] = defaultdict(list)
+    for r in records:
+        by_cat[str(r.get("category") or "-")].append(bool(r["success"]))
+    ranking = ranking_stats(records)
     stage_vals: dict[str, list[float]] = defaultdict(list)
     for r in records:
         for k, v in (r.get("plan_timing") or {}).items():
@@ -106,11 +110,27 @@ def summarize(records: list[dict[str, Any]], meta: dict[str, Any] | None = None)
         "groups": groups,
         "per_object": per_object,
         "failures": dict(Counter(r.get("failure") or "success" for r in records)),
+        "per_category": {k: {"trials": len(v), "success_rate": float(np.mean(v))} for k, v in sorted(by_cat.items())},
+        "ranking": ranking,
         "planning_time_s": _stats([r.get("plan_time") for r in records]),
         "planning_stages_mean_s": {k: float(np.mean(v)) for k, v in sorted(stage_vals.items())},
         "sim_wall_time_s": _stats([(r.get("sim") or {}).get("wall_time") for r in records if r.get("sim")]),
         "objects_fit_unscaled": int(sum(1 for v in per_object.values() if v["fits_unscaled"])),
     }
+
+
+def ranking_stats(records: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """Top-1 success against the best of the top K, over the trials whose top K were executed
+    (``EvalConfig.execute_top``); None when no trial executed more than its top grasp."""
+    tk = [r["top_k"] for r in records if r.get("top_k")]
+    if not tk:
+        return None
+    K = max(len(t) for t in tk)
+    out: dict[str, Any] = {"trials": len(tk), "k": K, "top1": float(np.mean([t[0]["success"] for t in tk]))}
+    for k in range(2, K + 1):
+        out[f"best_of_top{k}"] = float(np.mean([any(x["success"] for x in t[:k]) for t in tk]))
+    out["rank_success"] = [float(np.mean([t[k]["success"] for t in tk if len(t) > k])) for k in range(K)]
+    return out
 
 
 def _markdown(s: dict[str, Any]) -> str:
@@ -144,6 +164,22 @@ def _markdown(s: dict[str, Any]) -> str:
     ]
     for k, v in sorted(s["failures"].items(), key=lambda kv: -kv[1]):
         lines.append(f"| {k} | {v} |")
+    if len(s.get("per_category", {})) > 1:
+        lines += ["", "## Per category", "", "| category | trials | success |", "| --- | ---: | ---: |"]
+        for k, v in s["per_category"].items():
+            lines.append(f"| {k} | {v['trials']} | {v['success_rate']:.3f} |")
+    rk = s.get("ranking")
+    if rk:
+        lines += [
+            "",
+            f"## Ranking (the top {rk['k']} grasps of {rk['trials']} plans executed)",
+            "",
+            "| top-1 | " + " | ".join(f"best of top {k}" for k in range(2, rk["k"] + 1)) + " |",
+            "| ---: | " + " | ".join("---:" for _ in range(2, rk["k"] + 1)) + " |",
+            f"| {rk['top1']:.3f} | " + " | ".join(f"{rk[f'best_of_top{k}']:.3f}" for k in range(2, rk["k"] + 1)) + " |",
+            "",
+            "Success by rank: " + ", ".join(f"{i + 1}: {v:.3f}" for i, v in enumerate(rk["rank_success"])),
+        ]
     p = s["planning_time_s"]
     lines += ["", "## Planning time (s)", ""]
     if p.get("n"):

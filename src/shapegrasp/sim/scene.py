@@ -207,7 +207,7 @@ class Scene:
 
         body = spec.worldbody.add_body(name=OBJECT_BODY, pos=[0.0, 0.0, 0.5])
         body.add_freejoint(name="object_free")
-        vols = np.array([max(p.mesh.volume, 1e-12) for p in obj.parts])
+        vols = np.array([max(p.mesh.volume, 1e-12) * p.density for p in obj.parts])  # relative masses
         masses = obj.mass * vols / vols.sum()
         for k, (part, m) in enumerate(zip(obj.parts, masses)):
             g = body.add_geom(name=f"object/{k}")

@@ -1,0 +1,233 @@
+"""What a grasp will touch when the fingers close: the closing region of a hand and the contacts in it.
+
+Shared by every planner's final ranking and by the antipodal baseline. Hands are treated as
+parallel grippers closing along their +y axis (the SPEC's gripper frame): the region between the
+fingers is a box in the TCP frame measured from the inner surface S (:func:`hand_geometry`), and
+a finger side (the +y and the −y fingers) first touches the extreme material along ∓y inside it.
+
+For a single depth view, the material is the observed cloud R plus the occlusion shadow (points
+assumed just behind the visible surface, :func:`shadow_points`): a side whose first contact is a
+shadow point closes on material nobody has seen, which is how a grasp "closes on air".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch import Tensor
+
+from shapegrasp.geometry import quaternion as Q
+
+__all__ = [
+    "HandGeometry",
+    "hand_geometry",
+    "estimate_normals",
+    "GraspContacts",
+    "grasp_contacts",
+    "SYMMETRY_TOLERANCE",
+]
+
+SYMMETRY_TOLERANCE = 0.005  # m: mean mismatch of S under a half turn about +z below which a hand is symmetric
+
+
+def estimate_normals(
+    points: np.ndarray, k: int = 12, viewpoint: np.ndarray | None = None, centroid: np.ndarray | None = None
+) -> np.ndarray:
+    """Unit surface normals ``(N, 3)`` of ``points (N, 3)`` by PCA over the ``k`` nearest neighbours.
+
+    Orientation: towards ``viewpoint`` where it is known (what a single view sees faces the sensor;
+    GPD's rule), except at grazing angles (|cos| < 0.1), and otherwise away from ``centroid``
+    (default: the points' mean). Pass no viewpoint for clouds merged from several views.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    k = int(min(max(k, 3), len(pts)))
+    _, idx = cKDTree(pts).query(pts, k=k, workers=-1)  # (N, k)
+    nb = pts[idx] - pts[idx].mean(axis=1, keepdims=True)  # (N, k, 3)
+    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))  # ascending eigenvalues
+    n = vecs[:, :, 0]  # (N, 3) direction of least spread
+    c = pts.mean(axis=0) if centroid is None else np.asarray(centroid, dtype=np.float64)
+    sign = np.sign(((pts - c) * n).sum(axis=1))
+    if viewpoint is not None:
+        to_v = np.asarray(viewpoint, dtype=np.float64) - pts
+        cos_v = (to_v * n).sum(axis=1) / np.maximum(np.linalg.norm(to_v, axis=1), 1e-12)
+        sign = np.where(np.abs(cos_v) >= 0.1, np.sign(cos_v), sign)
+    sign[sign == 0] = 1.0
+    return n * sign[:, None]
+
+
+@dataclass
+class HandGeometry:
+    """The closing region of every preshape, in its TCP frame (metres), measured from S.
+
+    The region between the fingers is the box ``x_lo..x_hi × y_minus..y_plus × z_palm..z_tip``.
+    """
+
+    opening: Tensor  # (P,) distance between the inner finger surfaces along y
+    y_minus: Tensor  # (P,) inner surface of the -y finger(s)
+    y_plus: Tensor  # (P,) inner surface of the +y finger(s)
+    x_lo: Tensor  # (P,) extent of the finger pads along x
+    x_hi: Tensor  # (P,)
+    z_palm: Tensor  # (P,) palm surface along the approach axis
+    z_tip: Tensor  # (P,) fingertips
+    centre: Tensor  # (P, 3) middle of the opening at the TCP's depth: (x, y, 0)
+    symmetric: Tensor  # (P,) bool: S looks the same after a half turn about the approach axis
+
+
+def hand_geometry(gripper, device: torch.device, dtype: torch.dtype = torch.float32) -> HandGeometry:
+    """Measure each preshape's opening and closing region from its inner surface S.
+
+    The finger pads are the points of S whose normals face along ∓y (|n_y| > 0.5); the opening is
+    the distance between the median y of the pads on either side of the TCP. A side without pads
+    falls back to the extent of S. Three-finger hands are measured the same way: they are treated
+    as parallel grippers closing along +y. A preshape is symmetric when S turned half a turn about
+    the approach axis through the middle of the opening lies within ``SYMMETRY_TOLERANCE`` (mean
+    nearest-neighbour distance) of itself: the Franka Hand is (about 1.5 mm), the three-finger
+    hands are not (9 to 26 mm).
+    """
+    cache = gripper.__dict__.setdefault("_hand_geometry", {})
+    key = (str(device), str(dtype))
+    if key in cache:
+        return cache[key]
+    rows, symmetric = [], []
+    for p in gripper.preshapes:
+        S, n = p.points_S - p.tcp, p.normals_S  # TCP frame
+        plus = (n[:, 1] < -0.5) & (S[:, 1] > 0)
+        minus = (n[:, 1] > 0.5) & (S[:, 1] < 0)
+        y_plus = float(np.median(S[plus, 1])) if plus.any() else float(S[:, 1].max())
+        y_minus = float(np.median(S[minus, 1])) if minus.any() else float(S[:, 1].min())
+        pads = plus | minus if (plus | minus).any() else np.ones(len(S), bool)
+        x_lo, x_hi = np.percentile(S[pads, 0], [5.0, 95.0])
+        rows.append([y_plus - y_minus, y_minus, y_plus, x_lo, x_hi, S[:, 2].min(), S[pads, 2].max()])
+        mid = np.array([0.5 * (x_lo + x_hi), 0.5 * (y_plus + y_minus), 0.0])
+        d, _ = cKDTree(S - mid).query((S - mid) * np.array([-1.0, -1.0, 1.0]))
+        symmetric.append(bool(d.mean() <= SYMMETRY_TOLERANCE))
+    a = torch.as_tensor(np.asarray(rows, dtype=np.float64), dtype=dtype, device=device)  # (P, 7)
+    centre = torch.stack([0.5 * (a[:, 3] + a[:, 4]), 0.5 * (a[:, 1] + a[:, 2]), torch.zeros_like(a[:, 0])], dim=-1)
+    sym = torch.as_tensor(symmetric, device=device)
+    geo = HandGeometry(a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5], a[:, 6], centre, sym)
+    cache[key] = geo
+    return geo
+
+
+@dataclass
+class GraspContacts:
+    """What each grasp closes on, ``(J,)`` each."""
+
+    region_seen: Tensor  # observed object points between the fingers
+    region_shadow: Tensor  # occlusion-shadow points between the fingers
+    seen_sides: Tensor  # 0, 1 or 2: finger sides whose first contact is an observed point
+    touch_sides: Tensor  # 0, 1 or 2: finger sides with material in front of them (observed or shadow)
+    alignment: Tensor  # cos of the angle between the closing axis and the observed contact normals (worst side; -1: none)
+    squeeze: Tensor  # m: extent of the material between the fingers along the closing axis
+    opening: Tensor  # m: the preshape's opening
+    engagement: Tensor  # m: how far the material between the fingers reaches in from the fingertips
+    lever: Tensor  # m: distance from the CoM estimate to the closing axis (what turns the object in the hand)
+    top_down: Tensor  # cos of the angle between the approach axis and straight down
+
+    def as_dicts(self, order: Tensor) -> list[dict[str, float]]:
+        cols = {
+            "region_points": self.region_seen,
+            "region_shadow": self.region_shadow,
+            "seen_sides": self.seen_sides,
+            "touch_sides": self.touch_sides,
+            "alignment": self.alignment,
+            "squeeze": self.squeeze,
+            "opening": self.opening,
+            "engagement": self.engagement,
+            "lever": self.lever,
+            "top_down": self.top_down,
+        }
+        vals = {k: v[order].double().cpu().tolist() for k, v in cols.items()}
+        return [{k: vals[k][i] for k in cols} for i in range(len(order))]
+
+
+def grasp_contacts(
+    theta: Tensor,
+    preshape: Tensor,
+    hand: HandGeometry,
+    points: Tensor,
+    normals: Tensor,
+    shadow: Tensor | None,
+    com: Tensor,
+    band: float = 0.004,
+    chunk: int = 128,
+) -> GraspContacts:
+    """Closing-region analysis of TCP-frame poses ``theta (J, 7)`` against the object.
+
+    Args:
+        preshape: ``(J,)`` preshape index of each pose.
+        hand: the hand's closing regions (:func:`hand_geometry`).
+        points: ``(N, 3)`` observed object points R; normals ``(N, 3)`` their unit normals.
+        shadow: ``(M, 3)`` occlusion-shadow points (or None).
+        com: ``(3,)`` centre-of-mass estimate (the lever arm is measured from it).
+        band: a side's contact patch is the material within this of its first contact, m.
+    """
+    dev, dt = theta.device, theta.dtype
+    J = theta.shape[0]
+    P = points if shadow is None or len(shadow) == 0 else torch.cat([points, shadow])
+    N = points.shape[0]
+    seen = torch.zeros(P.shape[0], dtype=torch.bool, device=dev)
+    seen[:N] = True
+    Nrm = torch.cat([normals, torch.zeros(P.shape[0] - N, 3, dtype=dt, device=dev)])
+    out = {k: torch.zeros(J, dtype=dt, device=dev) for k in ("rs", "rsh", "ss", "ts", "al", "sq", "en", "lv", "td")}
+    lo_all = torch.stack([hand.x_lo, hand.y_minus, hand.z_palm], -1)
+    hi_all = torch.stack([hand.x_hi, hand.y_plus, hand.z_tip], -1)
+    for s in range(0, J, chunk):
+        th, pre = theta[s : s + chunk], preshape[s : s + chunk]
+        R = Q.to_rotmat(th[:, 3:])  # (c, 3, 3)
+        local = torch.baddbmm(-(th[:, None, :3] @ R), P.expand(len(th), -1, -1), R)  # (c, K, 3) TCP frame
+        lo, hi = lo_all[pre][:, None], hi_all[pre][:, None]
+        inr = ((local >= lo) & (local <= hi)).all(-1)  # (c, K)
+        out["rs"][s : s + chunk] = (inr & seen).sum(1).to(dt)
+        zmin = torch.where(inr, local[..., 2], torch.full_like(local[..., 2], math.inf)).amin(1)
+        out["en"][s : s + chunk] = torch.where(torch.isfinite(zmin), hi[:, 0, 2] - zmin, torch.zeros_like(zmin))
+        c_loc = ((com - th[:, :3])[:, None] @ R).squeeze(1)  # (c, 3) CoM in the TCP frame
+        mid = 0.5 * (lo + hi).squeeze(1)
+        out["lv"][s : s + chunk] = torch.stack([c_loc[:, 0] - mid[:, 0], c_loc[:, 2] - mid[:, 2]], -1).norm(dim=-1)
+        out["td"][s : s + chunk] = -R[:, 2, 2]
+        out["rsh"][s : s + chunk] = (inr & ~seen).sum(1).to(dt)
+        y = local[..., 1]
+        cos_y = Nrm @ R[:, :, 1].T  # (K, c): normal · closing axis
+        cos_y = cos_y.T
+        ss = torch.zeros(len(th), dtype=dt, device=dev)
+        ts = torch.zeros(len(th), dtype=dt, device=dev)
+        ext, side_align = [], []
+        for side in (1.0, -1.0):
+            ys = side * y
+            top = torch.where(inr, ys, torch.full_like(ys, -math.inf)).amax(1, keepdim=True)  # (c, 1)
+            has = torch.isfinite(top.squeeze(1))
+            patch = inr & (ys >= top - band)
+            seen_patch = patch & seen
+            first_seen = seen_patch.sum(1) * 2 >= patch.sum(1).clamp_min(1)  # the patch is mostly observed
+            ss += (has & first_seen).to(dt)
+            ts += has.to(dt)
+            a = torch.where(seen_patch, side * cos_y, torch.full_like(cos_y, math.nan)).nanmedian(1).values
+            a = torch.where(seen_patch.any(1), a, torch.full_like(a, math.nan))
+            side_align.append(a)
+            ext.append(torch.where(has, top.squeeze(1), torch.zeros_like(top.squeeze(1))))
+        a_p, a_m = side_align
+        # an unobserved side (its contact behind the object) takes the observed side's alignment
+        a_p = torch.where(torch.isnan(a_p), a_m, a_p)
+        a_m = torch.where(torch.isnan(a_m), a_p, a_m)
+        align = torch.minimum(a_p, a_m)
+        align = torch.where(torch.isnan(align), torch.full_like(align, -1.0), align)
+        out["ss"][s : s + chunk] = ss
+        out["ts"][s : s + chunk] = ts
+        out["al"][s : s + chunk] = align
+        out["sq"][s : s + chunk] = torch.where(ts > 1.5, ext[0] + ext[1], torch.zeros_like(ss))
+    return GraspContacts(
+        region_seen=out["rs"],
+        region_shadow=out["rsh"],
+        seen_sides=out["ss"],
+        touch_sides=out["ts"],
+        alignment=out["al"],
+        squeeze=out["sq"],
+        opening=hand.opening[preshape],
+        engagement=out["en"],
+        lever=out["lv"],
+        top_down=out["td"],
+    )
