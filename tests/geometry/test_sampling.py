@@ -64,3 +64,33 @@ def test_gaussian_mixture_is_seeded_and_near_means():
         comp = a[k::3]
         assert (comp[:, :3].mean(0) - means[k, :3]).norm() < 0.004
         assert Q.geodesic_angle(comp[:, 3:], means[k, 3:].expand(100, 4)).mean() < math.radians(10)
+
+
+def test_surface_init_straddles_walls_with_a_downward_approach():
+    """Points on a vertical cylinder wall (normals radial): every pose sits 3 mm inside the wall,
+    closes along ±normal, approaches straight down; top faces (normal up) are no anchors."""
+    from shapegrasp.geometry import quaternion as Q
+    from shapegrasp.geometry.sampling import surface_init
+
+    a = torch.linspace(0, 2 * math.pi, 200, dtype=torch.float64)[:-1]
+    wall = torch.stack([0.05 * torch.cos(a), 0.05 * torch.sin(a), 0.02 + 0.03 * torch.rand(len(a), dtype=torch.float64, generator=torch.Generator().manual_seed(0))], -1)
+    n_wall = torch.stack([torch.cos(a), torch.sin(a), torch.zeros_like(a)], -1)
+    top = torch.stack([0.02 * torch.cos(a), 0.02 * torch.sin(a), torch.full_like(a, 0.05)], -1)
+    n_top = torch.zeros_like(top)
+    n_top[:, 2] = 1.0
+    poses = surface_init(torch.cat([wall, top]), torch.cat([n_wall, n_top]), 8, start=0)
+    assert poses.shape == (8, 7)
+    R = Q.to_rotmat(poses[:, 3:])
+    t = poses[:, :3]
+    r = t[:, :2].norm(dim=-1)
+    torch.testing.assert_close(r, torch.full_like(r, 0.047), atol=1e-9, rtol=0)  # 3 mm inside the wall
+    radial = torch.cat([t[:, :2] / r[:, None], torch.zeros(8, 1, dtype=torch.float64)], -1)
+    torch.testing.assert_close((R[:, :, 1] * radial).sum(-1).abs(), torch.ones(8, dtype=torch.float64), atol=1e-9, rtol=0)
+    torch.testing.assert_close(R[:, :, 2], torch.tensor([[0.0, 0.0, -1.0]], dtype=torch.float64).expand(8, 3), atol=1e-9, rtol=0)
+    signs = (R[:, :, 1] * radial).sum(-1).sign()
+    assert set(signs.tolist()) == {-1.0, 1.0}  # both closing directions
+    assert torch.det(R).sub(1).abs().max() < 1e-9
+    # spread around the wall: farthest-point anchors
+    ang = torch.atan2(t[:, 1], t[:, 0]).sort().values
+    assert (ang.diff().max() < 2 * math.pi / 8 * 1.6)
+    assert surface_init(top, n_top, 4).shape == (0, 7)  # only tops: no anchors

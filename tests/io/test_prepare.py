@@ -214,3 +214,18 @@ def test_narrowest_width_of_a_slab():
     rng = np.random.default_rng(0)
     slab = rng.uniform([-0.1, -0.1, -0.01], [0.1, 0.1, 0.01], (2000, 3))
     assert 0.019 < narrowest_width(slab) < 0.025
+
+
+@pytest.mark.parametrize("table_mode", ["z0", "auto"])
+def test_a_3mm_card_on_a_noisy_table_is_object_not_table(table_mode):
+    """Sensor noise of 1 mm per point: a fixed 5 mm cut would take the card for table; the cut
+    adapted to the table's noise (cells straddling the table top) keeps it, and no table noise."""
+    rng = np.random.default_rng(0)
+    table = np.c_[rng.uniform(-0.25, 0.25, (60000, 2)), rng.normal(0.0, 0.001, 60000)]
+    table = table[~((np.abs(table[:, 0]) < 0.04) & (np.abs(table[:, 1]) < 0.02))]
+    card = np.c_[rng.uniform(-0.04, 0.04, 4000), rng.uniform(-0.02, 0.02, 4000), 0.003 + rng.normal(0.0, 0.001, 4000)]
+    pin = prepare(np.r_[table, card], table=table_mode, seed=0, viewpoint=np.array([-0.4, 0.0, 0.4]))
+    R_in = pin.to_cloud(pin.object_points)
+    assert len(R_in) >= 100  # the card covers 128 cells of 5 mm
+    assert np.all(np.abs(R_in[:, 0]) < 0.045) and np.all(np.abs(R_in[:, 1]) < 0.025)  # nothing but the card
+    assert np.ptp(R_in[:, 0]) > 0.07 and np.ptp(R_in[:, 1]) > 0.03

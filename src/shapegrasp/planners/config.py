@@ -73,6 +73,10 @@ class RankingConfig:
     max_rms: float = 0.03  # m: a match worse than this is demoted
     min_region_points: int = 4  # observed object points between the fingers, fewer: demoted
     min_seen_sides: int = 1  # finger sides whose first contact is an observed point, fewer: demoted
+    advance: float = 0.0  # m: push the best candidates in along their approach up to this far while free (0: off)
+    advance_step: float = 0.003  # m per step of that push
+    advance_table: float = 0.0005  # m: fingertips stop this far above the table
+    advance_candidates: int = 48  # how many of the best candidates are pushed in
 
 
 @dataclass(frozen=True)
@@ -96,8 +100,11 @@ class SGDICPConfig:
     clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
     occlusion_depth: float = 0.02  # single views: assume material this far behind each seen point along its camera ray, m (0: off)
     com_radius: float | None = 0.04  # m: L_com saturates beyond this (None: the thesis's quadratic everywhere)
+    max_step: float | None = 0.02  # m: longest translation step per iteration, 15° of rotation with it (None: unclipped)
+    occluded_weight: float = 1.0  # single views: weight of matching pairs that lie behind the visible surface (1: the thesis)
+    occlusion_along: str = "ray"  # the occlusion shadow continues each seen point along its camera "ray" or into the surface ("normal")
     ranking: RankingConfig = field(default_factory=RankingConfig)
-    init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=16, top_down=4))
+    init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=16, top_down=4, surface=6))
 
 
 @dataclass(frozen=True)
@@ -108,8 +115,8 @@ class ASICPConfig:
     sgd_iterations: int = 25  # SGD-ICP refinement iterations after SVGD (Table 4.1)
     lr_translation: float = 1.0  # SGD step size (Table 4.1: 1)
     lr_rotation: float = 1.0  # SGD rotation step, times the preconditioner A
-    w_com: float = 1.0  # L = L_com + L_ct (eq. 4.2)
-    w_ct: float = 1.0
+    w_com: float = 0.1  # weight of L_com (eq. 4.2 has 1; 0.1 on household objects, docs/PLANNERS.md)
+    w_ct: float = 1.0  # weight of L_ct (eq. 4.2)
     batch_fraction: float = 2.0 / 3.0  # mini-batch N · min(k, f·k_max) / (f·k_max) (Table 4.1)
     convergence: float = 0.0002  # 0.02 % (Table 4.1)
     anneal_cycles: int = 5  # C in eq. 4.6; Table 4.1: period k_max / 5
@@ -131,8 +138,11 @@ class ASICPConfig:
     clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
     occlusion_depth: float = 0.02  # single views: assume material this far behind each seen point along its camera ray, m (0: off)
     com_radius: float | None = 0.04  # m: L_com saturates beyond this (None: the thesis's quadratic everywhere)
+    max_step: float | None = None  # m: longest SGD translation step per iteration, 15° of rotation with it (None: unclipped)
+    occluded_weight: float = 1.0  # single views: weight of matching pairs that lie behind the visible surface (1: the thesis)
+    occlusion_along: str = "ray"  # the occlusion shadow continues each seen point along its camera "ray" or into the surface ("normal")
     ranking: RankingConfig = field(default_factory=RankingConfig)
-    init: InitConfig = field(default_factory=InitConfig)
+    init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=30, top_down=6, surface=10))
 
     @property
     def iterations(self) -> int:
@@ -308,6 +318,15 @@ def _validate(cfg: Any) -> None:
         if rk.method not in ("contacts", "loss"):
             raise ConfigError(f"ranking.method must be 'contacts' or 'loss', got {rk.method!r}")
         _non_negative(rk, "max_rms", "min_region_points", "min_seen_sides", "w_rms", "w_top_down", "w_com", "w_points", "w_alignment", "w_touch")
+        _non_negative(rk, "advance", "advance_table", "advance_candidates")
+        if not rk.advance_step > 0:
+            raise ConfigError(f"ranking.advance_step must be positive, got {rk.advance_step!r}")
+    if getattr(cfg, "occlusion_along", "ray") not in ("ray", "normal"):
+        raise ConfigError(f"occlusion_along must be 'ray' or 'normal', got {cfg.occlusion_along!r}")
+    if not 0.0 <= getattr(cfg, "occluded_weight", 1.0) <= 1.0:
+        raise ConfigError(f"occluded_weight must be between 0 and 1, got {cfg.occluded_weight!r}")
+    if getattr(cfg, "max_step", None) is not None and not cfg.max_step > 0:
+        raise ConfigError(f"max_step must be positive or null, got {cfg.max_step!r}")
     if getattr(cfg, "com_radius", None) is not None and not cfg.com_radius > 0:
         raise ConfigError(f"com_radius must be positive or null, got {cfg.com_radius!r}")
     iters = getattr(cfg, "iterations", 0)

@@ -155,6 +155,7 @@ def grasp_contacts(
     com: Tensor,
     band: float = 0.004,
     chunk: int = 128,
+    single_view: bool = False,
 ) -> GraspContacts:
     """Closing-region analysis of TCP-frame poses ``theta (J, 7)`` against the object.
 
@@ -165,6 +166,8 @@ def grasp_contacts(
         shadow: ``(M, 3)`` occlusion-shadow points (or None).
         com: ``(3,)`` centre-of-mass estimate (the lever arm is measured from it).
         band: a side's contact patch is the material within this of its first contact, m.
+        single_view: the normals face the sensor of one depth view (a contact whose normal
+            faces away from its finger is then on the unseen back of a surface).
     """
     dev, dt = theta.device, theta.dtype
     J = theta.shape[0]
@@ -207,6 +210,11 @@ def grasp_contacts(
             ts += has.to(dt)
             a = torch.where(seen_patch, side * cos_y, torch.full_like(cos_y, math.nan)).nanmedian(1).values
             a = torch.where(seen_patch.any(1), a, torch.full_like(a, math.nan))
+            if single_view:
+                # normals face the sensor: a finger whose observed contact faces away from it
+                # touches the back of that surface (the inside of a wall seen from outside),
+                # which nobody saw: unobserved, like a contact in the shadow
+                a = torch.where(a < 0, torch.full_like(a, math.nan), a)
             side_align.append(a)
             ext.append(torch.where(has, top.squeeze(1), torch.zeros_like(top.squeeze(1))))
         a_p, a_m = side_align

@@ -63,7 +63,9 @@ def evaluate(
         mb = w * keep
         w = torch.where(mb.sum(1, keepdim=True) > 0, mb, w)  # never an empty batch
     R = Q.to_rotmat(theta[:, 3:])  # (J, 3, 3), shared by every term below
-    loss, loss_ct, grad = matching_loss_and_grad(theta, S, w, pb.field, pb.com, w_com, w_ct, R, pb.com_radius)
+    loss, loss_ct, grad = matching_loss_and_grad(
+        theta, S, w, pb.field, pb.com, w_com, w_ct, R, pb.com_radius, pb.viewpoint_t, pb.occluded_weight
+    )
     near = (theta[:, :3] - pb.com).norm(dim=-1) < pb.obj_radius + pb.hand_radius[pb.preshape] + 0.01
     col = collide(theta, pb.preshape, pb.tcp, pb.collision_batch(), pb.sdf, pb.nn, pb.S_grip, active=near, margin=margin, R_all=R)
     colliding = col.colliding
@@ -88,6 +90,14 @@ def sgd_update(pb: Problem, theta: Tensor, grad: Tensor, frozen: Tensor, lr_t: f
     """``θ ← θ − η A ḡ`` (eq. 2.26) for the particles that are not frozen; q renormalised."""
     step_t = lr_t * grad[:, :3]
     step_q = (lr_r * pb.precond[pb.preshape])[:, None] * grad[:, 3:]
+    if pb.max_step is not None:
+        # A trust region: from far away the full ICP step lands the hand on the object in one
+        # jump, deep inside it (a palm 1 cm into the top of a box), and the collision branch
+        # rarely gets it out; in steps of at most a few centimetres it meets the collision test
+        # on its way in.
+        step_t = step_t * (pb.max_step / step_t.norm(dim=-1, keepdim=True).clamp_min(pb.max_step))
+        q_max = 0.5 * pb.max_step_rotation  # a unit quaternion moves by about half the angle
+        step_q = step_q * (q_max / step_q.norm(dim=-1, keepdim=True).clamp_min(q_max))
     new = torch.cat([theta[:, :3] - step_t, Q.normalize(theta[:, 3:] - step_q)], dim=-1)
     return torch.where(frozen[:, None], theta, new)
 

@@ -215,6 +215,8 @@ def matching_loss_and_grad(
     w_ct: float,
     R: Tensor | None = None,
     com_radius: float | None = None,
+    viewpoint: Tensor | None = None,
+    occluded_weight: float = 1.0,
 ) -> tuple[Float[Tensor, "J"], Float[Tensor, "J"], Float[Tensor, "J 7"]]:
     """``L = w_com L_com + w_ct L_ct`` (eq. 3.2 / 4.2) and the gradient of ``½ L`` (eqs. 3.5-3.6).
 
@@ -226,12 +228,21 @@ def matching_loss_and_grad(
     CoM cannot be reached, and the quadratic would drag every particle off the rim or handle it
     matches towards the middle of the object (a bowl: into the air above its bottom).
 
+    ``viewpoint`` (3,) and ``occluded_weight``: a single view sees one side of the object, so an
+    inner-surface point that lies *behind* the surface point it is paired with (farther from the
+    sensor along that point's camera ray) is looking for a surface nobody saw — the back of a box
+    — and its pair is the nearest visible point instead, the top edge. Those pairs count
+    ``occluded_weight`` times (1: the thesis; 0: they do not pull).
+
     Returns:
         total loss ``(J,)``, contact loss ``L_ct (J,)``, gradient ``(J, 7)``.
     """
     Sw = transform(theta, S, R)  # (J, N, 3) in the object frame
     r = field.nearest(Sw)  # (J, N, 3) closest object points
     e = Sw - r
+    if viewpoint is not None and occluded_weight != 1.0:
+        behind = (e * (r - viewpoint)).sum(-1) > 0  # (J, N): s is beyond r along r's camera ray
+        weights = torch.where(behind, weights * occluded_weight, weights)
     wn = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
     L_ct = (wn * (e * e).sum(-1)).sum(1)
     e_com = theta[:, :3] - com  # TCP - CoM

@@ -58,6 +58,18 @@ class Problem:
     shadow: Tensor | None = None  # (Ms, 3) occlusion shadow behind R (single views), also part of C
     viewpoint: np.ndarray | None = None  # (3,) sensor position, planning frame
     com_radius: float | None = None  # m: the CoM term saturates beyond this (None: the thesis's quadratic)
+    max_step: float | None = None  # m: longest SGD translation step (None: the thesis's unclipped step)
+    max_step_rotation: float = 0.26  # rad: longest SGD rotation step, when max_step is set
+    occluded_weight: float = 1.0  # weight of matching pairs behind the visible surface (single views)
+
+    @property
+    def viewpoint_t(self) -> Tensor | None:
+        """The viewpoint as a tensor on the problem's device (None for clouds without one)."""
+        if self.viewpoint is None:
+            return None
+        if "_vp" not in self.__dict__:
+            self.__dict__["_vp"] = torch.as_tensor(self.viewpoint, dtype=self.dtype, device=self.device)
+        return self.__dict__["_vp"]
 
     @property
     def J(self) -> int:
@@ -126,16 +138,24 @@ def initial_tcp_poses(
     )
 
 
-def shadow_points(points: np.ndarray, viewpoint: np.ndarray, depth: float, step: float) -> np.ndarray:
-    """Points continuing each observed point ``depth`` metres further along its camera ray.
+def shadow_points(
+    points: np.ndarray, viewpoint: np.ndarray, depth: float, step: float, normals: np.ndarray | None = None
+) -> np.ndarray:
+    """Points continuing each observed point ``depth`` metres further along its camera ray (or,
+    with ``normals`` facing the sensor, straight into the surface along ``-normals``).
 
     A depth sensor sees only the near surface; material is certainly there at the observed
-    points and plausibly just behind them. Samples every ``step`` metres, voxel-thinned.
+    points and plausibly just behind them. Samples every ``step`` metres, voxel-thinned. Along
+    the ray, the shadow of a box's top face leans out beyond the box's unseen back face (the rays
+    come in at the camera's elevation); into the surface, it stays under the face.
     """
     from shapegrasp.geometry.cloud import voxel_downsample
 
-    rays = points - viewpoint
-    rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-9)
+    if normals is not None:
+        rays = -np.asarray(normals, dtype=np.float64)
+    else:
+        rays = points - viewpoint
+    rays = rays / np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-9)
     offs = np.arange(step, depth + 1e-9, step)
     behind = (points[None] + offs[:, None, None] * rays[None]).reshape(-1, 3)
     return voxel_downsample(behind, step)[0]
@@ -153,6 +173,9 @@ def build_problem(
     max_inner: int | None = None,
     occlusion_depth: float = 0.0,
     com_radius: float | None = None,
+    max_step: float | None = None,
+    occluded_weight: float = 1.0,
+    occlusion_along: str = "ray",
 ) -> Problem:
     """Move the inputs to ``device`` and set up the particles.
 
@@ -188,9 +211,18 @@ def build_problem(
     # the hand's extreme points, so the points above it are enough. Each iteration draws a fresh
     # subset (a mini-batch for the collision test); the final check uses all of C.
     viewpoint = getattr(planning_input, "viewpoint", None)
+    normals = None
+    if init.surface > 0 or (occlusion_along == "normal" and viewpoint is not None):
+        from shapegrasp.planners.contact import estimate_normals
+
+        vp = None if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
+        normals = estimate_normals(R_np, 12, viewpoint=vp, centroid=com_np)
     shadow = None
     if occlusion_depth > 0 and viewpoint is not None:
-        shadow = shadow_points(R_np, np.asarray(viewpoint, dtype=np.float64), occlusion_depth, planning_input.voxel)
+        shadow = shadow_points(
+            R_np, np.asarray(viewpoint, dtype=np.float64), occlusion_depth, planning_input.voxel,
+            normals=normals if occlusion_along == "normal" else None,
+        )
         if planning_input.has_table:
             shadow = shadow[shadow[:, 2] > 0.0]
         C_np = np.concatenate([C_np, shadow])
@@ -200,12 +232,6 @@ def build_problem(
     com = torch.as_tensor(com_np, dtype=dtype, device=device)
     facing = facing_direction(init, getattr(planning_input, "viewpoint", None), com_np)
     radius = obj_radius + init.clearance
-    normals = None
-    if init.surface > 0:
-        from shapegrasp.planners.contact import estimate_normals
-
-        vp = None if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
-        normals = estimate_normals(R_np, 12, viewpoint=vp, centroid=com_np)
     surface = None if normals is None else (torch.as_tensor(R_np), torch.as_tensor(normals))
     theta_n = initial_tcp_poses(init, com.cpu().to(torch.float64), radius, facing, tcp.cpu().to(torch.float64), gen, surface)
     n = theta_n.shape[0]
@@ -232,7 +258,7 @@ def build_problem(
         object_points=torch.as_tensor(R_np, dtype=dtype, device=device),
         scene_points=torch.as_tensor(C_np, dtype=dtype, device=device),
         col_pool=torch.as_tensor(pool, dtype=dtype, device=device),
-        col_count=min(int(collision_points), len(pool)),
+        col_count=min(len(pool), max(int(collision_points), len(pool) // 8)),
         com=com,
         obj_radius=obj_radius,
         has_table=bool(planning_input.has_table),
@@ -243,6 +269,8 @@ def build_problem(
         shadow=None if shadow is None else torch.as_tensor(shadow, dtype=dtype, device=device),
         viewpoint=None if viewpoint is None else np.asarray(viewpoint, dtype=np.float64),
         com_radius=com_radius,
+        max_step=max_step,
+        occluded_weight=occluded_weight,
     )
     if normals is not None:
         pb.__dict__["_normals"] = torch.as_tensor(normals, dtype=dtype, device=device)
@@ -262,4 +290,7 @@ def problem_for(planning_input, gripper: Gripper, cfg, device: torch.device, see
         max_inner=cfg.max_inner_points,
         occlusion_depth=cfg.occlusion_depth,
         com_radius=getattr(cfg, "com_radius", None),
+        max_step=getattr(cfg, "max_step", None),
+        occluded_weight=getattr(cfg, "occluded_weight", 1.0),
+        occlusion_along=getattr(cfg, "occlusion_along", "ray"),
     )

@@ -56,10 +56,13 @@ def clearance(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int = 64) -> 
     return out
 
 
-def matching_metrics(pb: Problem, theta: Tensor, w_com: float, w_ct: float) -> tuple[Tensor, Tensor, Tensor]:
+def matching_metrics(
+    pb: Problem, theta: Tensor, w_com: float, w_ct: float, preshape: Tensor | None = None
+) -> tuple[Tensor, Tensor, Tensor]:
     """Exact matching error of the true inner surface S against all of R (m²), |TCP − CoM| (m),
-    and the loss ``w_com · |TCP − CoM|² + w_ct · matching error``."""
-    pre = pb.preshape
+    and the loss ``w_com · |TCP − CoM|² + w_ct · matching error`` (``preshape``: of each row of
+    ``theta``, default the problem's particles)."""
+    pre = pb.preshape if preshape is None else preshape
     w = pb.S_w[pre]
     Sw = transform(theta, pb.S_true_tcp[pre])  # (J, Ns, 3)
     tree = cKDTree(pb.object_points.detach().cpu().numpy().astype(np.float64))
@@ -163,6 +166,35 @@ def ranking_score(ranking, loss: Tensor, matching_error: Tensor, com_distance: T
     return score - 1e3 * fails
 
 
+def advance_along_approach(
+    pb: Problem, theta: Tensor, preshape: Tensor, distance: float, step: float, table_clearance: float, margin: float = 0.0
+) -> Tensor:
+    """Each TCP-frame pose pushed forward along its approach axis (+z), ``step`` by ``step`` up to
+    ``distance`` metres, as far as the hand stays free of C (clearance ≥ ``margin``) and
+    ``table_clearance`` above the table — GPD's "push the hand in until it touches", after the
+    matching. A single view shows little of an object's lower half, so the matched fingers stop
+    short of the table beside a marker or a handle lying on it, and pinch its upper half; pushed in,
+    they reach its sides. A pose that is not free to begin with stays where it is."""
+    if distance <= 0 or theta.shape[0] == 0:
+        return theta
+    approach = Q.to_rotmat(theta[:, 3:])[:, :, 2]  # (K, 3)
+    reached = torch.zeros(theta.shape[0], dtype=theta.dtype, device=theta.device)
+    alive = torch.ones(theta.shape[0], dtype=torch.bool, device=theta.device)
+    n = int(round(distance / step))
+    for k in range(1, n + 1):
+        idx = alive.nonzero().squeeze(-1)
+        if idx.numel() == 0:
+            break
+        d = k * step
+        th = torch.cat([theta[idx, :3] + d * approach[idx], theta[idx, 3:]], dim=-1)
+        ok = clearance(pb, th, preshape[idx]) >= margin
+        if pb.has_table:
+            ok = ok & (hand_min_z(pb, th, preshape[idx]) >= table_clearance)
+        alive[idx] = ok
+        reached[idx[ok]] = d
+    return torch.cat([theta[:, :3] + reached[:, None] * approach, theta[:, 3:]], dim=-1)
+
+
 def rank_particles(
     pb: Problem,
     theta: Tensor,
@@ -172,22 +204,36 @@ def rank_particles(
     pregrasp: bool = True,
     margin: float = 0.0,
     ranking=None,
-) -> tuple[Tensor, Evaluation, int]:
+) -> tuple[Tensor, Evaluation, int, Tensor]:
     """Collision-free particles, best first, at most ``max_grasps`` of them.
 
-    Candidates are ordered by :func:`ranking_score` (the thesis: increasing loss); the exact test
-    (:func:`grasp_free`) runs lazily in that order until enough free particles are found.
+    Candidates are ordered by :func:`ranking_score` (the thesis: increasing loss); with
+    ``ranking.advance`` the best ``ranking.advance_candidates`` are first pushed in along their
+    approach (:func:`advance_along_approach`) and scored again. The exact test
+    (:func:`grasp_free`) then runs lazily in score order until enough free particles are found.
 
     Returns:
         particle indices (best first), the :class:`Evaluation` of all particles (clearance and
-        freedom are valid for the checked ones), and how many were checked.
+        freedom are valid for the checked ones), how many were checked, and the particles' poses
+        (``theta`` with the advanced ones moved).
     """
     me, cd, loss = matching_metrics(pb, theta, w_com, w_ct)
     contacts = None if ranking is None or ranking.method == "loss" else contacts_of(pb, theta, pb.preshape)
     score = ranking_score(ranking, loss, me, cd, contacts)
+    if contacts is not None and ranking.advance > 0 and ranking.advance_candidates > 0:
+        top = torch.argsort(-score, stable=True)[: ranking.advance_candidates]
+        pre = pb.preshape[top]
+        moved = advance_along_approach(pb, theta[top], pre, ranking.advance, ranking.advance_step, ranking.advance_table, margin)
+        theta = theta.clone()
+        theta[top] = moved
+        me_t, cd_t, loss_t = matching_metrics(pb, moved, w_com, w_ct, preshape=pre)
+        me, cd, loss = me.clone(), cd.clone(), loss.clone()
+        me[top], cd[top], loss[top] = me_t, cd_t, loss_t
+        score = score.clone()
+        score[top] = ranking_score(ranking, loss_t, me_t, cd_t, contacts_of(pb, moved, pre))
     by_score = torch.argsort(-score, stable=True)
     order, clear, free, checked = free_in_order(pb, theta, pb.preshape, by_score, max_grasps, pregrasp, margin)
-    return order, Evaluation(loss, me, cd, clear, free, score), checked
+    return order, Evaluation(loss, me, cd, clear, free, score), checked, theta
 
 
 def contacts_of(pb: Problem, theta: Tensor, preshape: Tensor):
@@ -195,7 +241,9 @@ def contacts_of(pb: Problem, theta: Tensor, preshape: Tensor):
     from shapegrasp.planners.contact import grasp_contacts, hand_geometry
 
     hand = hand_geometry(pb.gripper, pb.device, pb.dtype)
-    return grasp_contacts(theta, preshape, hand, pb.object_points, pb.object_normals(), pb.shadow, pb.com)
+    return grasp_contacts(
+        theta, preshape, hand, pb.object_points, pb.object_normals(), pb.shadow, pb.com, single_view=pb.viewpoint is not None
+    )
 
 
 def tcp_to_flange(theta_tcp: Tensor, tcp: Tensor) -> Tensor:

@@ -50,7 +50,7 @@ def plan_sgd_icp(planning_input, gripper, cfg: SGDICPConfig, device: torch.devic
 def finish(method, pb, theta, converged, cfg, planning_input, times, hist, energy=None, extra_stats=None) -> PlanResult:
     """Rank the particles (lowest loss first among the collision-free ones) and package them."""
     t0, t1, t2 = times
-    order, ev, checked = rank_particles(
+    order, ev, checked, theta = rank_particles(
         pb, theta, cfg.w_com, cfg.w_ct, cfg.max_grasps, margin=cfg.clearance_margin, ranking=getattr(cfg, "ranking", None)
     )
     score = -ev.loss if ev.score is None else ev.score
