@@ -100,6 +100,7 @@ class GripperDescription:
     sdf_margin: float = 0.02  # SDF grid margin around the hand, m
     max_opening: float | None = None  # largest object width the hand can enclose, m (None: derived)
     friction: float = 1.0  # sliding friction coefficient of the finger pads in simulation
+    ranking: dict[str, float] = field(default_factory=dict)  # the planners' ranking weights fitted for this hand (w_* of RankingConfig); none: the reference weights
     source: str | None = field(default=None, compare=False)  # file the description came from
 
     def __post_init__(self) -> None:
@@ -128,7 +129,9 @@ class GripperDescription:
 
     def cache_key(self) -> str:
         """Hash of the description and the bytes of every file it refers to."""
-        h = hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode())
+        d = self.to_dict()
+        d.pop("ranking", None)  # ranking weights change no derived data
+        h = hashlib.sha256(json.dumps(d, sort_keys=True).encode())
         model_path = resolve_model_path(self.model, self.source)
         for p in sorted(_referenced_files(model_path)):
             h.update(p.name.encode())
@@ -249,6 +252,11 @@ def description_from_dict(d: dict[str, Any], source: str | None = None) -> Gripp
             kwargs["root_pose"] = _as_tuple(d["root_pose"], 7, "root_pose", name)
         if "grasp_center" in d:
             kwargs["grasp_center"] = _as_tuple(d["grasp_center"], 3, "grasp_center", name)
+        if "ranking" in d:
+            rk = d["ranking"]
+            if not isinstance(rk, dict) or not all(str(k).startswith("w_") for k in rk):
+                raise GripperError(f"gripper {name!r}: ranking must map weight names (w_rms, w_top_down, ...) to numbers")
+            kwargs["ranking"] = {str(k): float(v) for k, v in rk.items()}  # names are checked by the planners
         return GripperDescription(
             name=name,
             model=str(d["model"]),

@@ -30,12 +30,13 @@ from shapegrasp.errors import GripperError
 from shapegrasp.geometry.cloud import farthest_point_indices, voxel_downsample
 from shapegrasp.geometry.grid import GridSpec, trilinear
 from shapegrasp.grippers.description import GripperDescription, load_description
-from shapegrasp.grippers.model import GeomPart, hand_model, joint_qpos, preshape_parts
+from shapegrasp.grippers.model import PREFIX, GeomPart, hand_model, joint_qpos, preshape_parts
 from shapegrasp.grippers.sdf import compose_preshape_sdf, hull_planes, part_sdf_grid, segment_hits_hull
 
 __all__ = ["Preshape", "Gripper", "GripperTensors", "load_gripper", "cache_dir"]
 
-BUILD_VERSION = 5  # bump when the derived data changes meaning
+BUILD_VERSION = 7  # bump when the derived data changes meaning
+SWEEP_FRACTIONS = (0.25, 0.5, 0.75, 1.0)  # of the way from a preshape to closed, where the closing hand is posed
 # Distances are exact (up to trilinear interpolation) within this band around each part; farther
 # out a part's grid reads its border value plus the distance to the grid box, an overestimate that
 # is still larger than the band, which is all a collision test needs.
@@ -64,6 +65,7 @@ class Preshape:
     hull_points: np.ndarray  # (Nh, 3) vertices of the convex hull of G (extreme points)
     sdf: np.ndarray  # (nz, ny, nx) float32 on Gripper.sdf_grid
     part_poses: dict[str, np.ndarray] = field(default_factory=dict)  # geom name -> T_grip_part (7,)
+    sweep_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (Nw, 3) hull vertices of the hand closing from here (SWEEP_FRACTIONS)
 
 
 @dataclass
@@ -79,6 +81,7 @@ class GripperTensors:
     G: torch.Tensor  # (P, Ng, 3) full surface
     G_w: torch.Tensor  # (P, Ng)
     hull: torch.Tensor  # (P, Nh, 3) extreme points of G (padding repeats a real vertex)
+    sweep: torch.Tensor  # (P, Nw, 3) extreme points of the hand while it closes (padding repeats a real vertex)
     tcp: torch.Tensor  # (P, 3)
     sdf: torch.Tensor  # (P, nz, ny, nx)
     sdf_grid: GridSpec
@@ -187,6 +190,7 @@ def _stack(g: Gripper, device: torch.device, dtype: torch.dtype, max_inner: int 
     S_n, _ = pad([p.normals_S[k] for p, k in zip(g.preshapes, keep)])
     G, G_w = pad([p.points_G for p in g.preshapes])
     hull, _ = pad([p.hull_points for p in g.preshapes])
+    sweep, _ = pad([p.sweep_points if len(p.sweep_points) else p.hull_points for p in g.preshapes])
     return GripperTensors(
         S=S,
         S_n=S_n,
@@ -194,6 +198,7 @@ def _stack(g: Gripper, device: torch.device, dtype: torch.dtype, max_inner: int 
         G=G,
         G_w=G_w,
         hull=hull,
+        sweep=sweep,
         tcp=torch.as_tensor(np.stack([p.tcp for p in g.preshapes]), dtype=dtype, device=device),
         sdf=torch.as_tensor(np.stack([p.sdf for p in g.preshapes]), dtype=dtype, device=device),
         sdf_grid=g.sdf_grid,
@@ -279,6 +284,27 @@ def _inner_surface(
     return mask
 
 
+def _closing_sweep(model, desc: GripperDescription, joints: dict[str, float]) -> np.ndarray:
+    """Extreme points of the hand as it closes from ``joints``: the hull vertices of its parts at
+    each of :data:`SWEEP_FRACTIONS` of the way from the preshape to the closed targets (clipped to
+    the joint ranges; coupled joints follow, driven joints without a target hold)."""
+    import mujoco
+
+    followers = {c.joint for c in desc.couplings}
+    out = []
+    for f in SWEEP_FRACTIONS:
+        q = {k: v for k, v in joints.items() if k not in followers}
+        for j, target in desc.actuation.closed.items():
+            jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, PREFIX + j)
+            lo, hi = model.jnt_range[jid] if model.jnt_limited[jid] else (-np.inf, np.inf)
+            start = joints.get(j, float(model.qpos0[model.jnt_qposadr[jid]]))
+            q[j] = float(np.clip(start + f * (target - start), lo, hi))
+        parts = preshape_parts(model, joint_qpos(model, desc, q))
+        out.append(np.concatenate([_transform_np(pt.pose, np.asarray(pt.hull.vertices)) for pt in parts]))
+    # the lowest point of a posed hand is a vertex of this hull, whatever the pose
+    return np.asarray(trimesh.convex.convex_hull(np.concatenate(out)).vertices)
+
+
 def _build(desc: GripperDescription) -> Gripper:
     t0 = time.perf_counter()
     model = hand_model(desc)
@@ -309,6 +335,7 @@ def _build(desc: GripperDescription) -> Gripper:
         # fewer than the hull of the sampled cloud)
         part_verts = np.concatenate([_transform_np(pt.pose, np.asarray(pt.hull.vertices)) for pt in parts])
         hull_pts = np.asarray(trimesh.convex.convex_hull(part_verts).vertices)
+        sweep = _closing_sweep(model, desc, spec_p.joints)
         pres.append(
             Preshape(
                 name=spec_p.name,
@@ -323,6 +350,7 @@ def _build(desc: GripperDescription) -> Gripper:
                 hull_points=hull_pts,
                 sdf=np.zeros(0, dtype=np.float32),
                 part_poses={p.name: p.pose for p in parts},
+                sweep_points=sweep,
             )
         )
         all_pts.append(G)
@@ -342,7 +370,7 @@ def _build(desc: GripperDescription) -> Gripper:
 # ---------------------------------------------------------------------------------------------
 # caching
 
-_ARRAYS = ("points_G", "normals_G", "points_S", "normals_S", "tcp", "grasp_center", "hull_points", "sdf")
+_ARRAYS = ("points_G", "normals_G", "points_S", "normals_S", "tcp", "grasp_center", "hull_points", "sdf", "sweep_points")
 
 
 def _save(g: Gripper, path: Path) -> None:

@@ -18,6 +18,9 @@ from shapegrasp.errors import ConfigError
 __all__ = [
     "InitConfig",
     "RankingConfig",
+    "RANKING_FEATURES",
+    "RANKING_WEIGHTS",
+    "REFERENCE_RANKING",
     "SGDICPConfig",
     "ASICPConfig",
     "AntipodalConfig",
@@ -45,38 +48,86 @@ class InitConfig:
     gmm_std_rotation_deg: float = 15.0  # degrees
 
 
+# The ranking's features (planners.select.ranking_features), each with its unit, and the weights
+# fitted for the Franka Hand (the reference for hands without weights of their own).
+RANKING_FEATURES = {
+    "rms": "rms matching error of S to R, cm, divided by the hand's size relative to the Franka's",
+    "top_down": "cos of the angle between the approach and straight down",
+    "com": "distance from the TCP to the CoM estimate, cm",
+    "points": "ln(1 + observed object points between the fingers)",
+    "shadow": "ln(1 + occlusion-shadow points between the fingers)",
+    "alignment": "cos between the closing axis and the contact normals (worst side)",
+    "touch": "1 when both finger sides have material in front of them",
+    "seen_both": "1 when both finger sides first touch observed points",
+    "lever": "distance from the CoM estimate to the closing axis, cm",
+    "engagement": "how far the material reaches in from the fingertips, cm",
+    "margin": "opening minus the width squeezed, cm (relative hand size)",
+    "sweep": "lowest point of the closing hand above the table, cm, clipped to [-1, 2]",
+}
+RANKING_WEIGHTS = tuple(f"w_{k}" for k in RANKING_FEATURES)
+REFERENCE_RANKING = {
+    "w_rms": -1.1,
+    "w_top_down": 2.0,
+    "w_com": -0.1,
+    "w_points": 0.35,
+    "w_shadow": 0.0,
+    "w_alignment": 0.35,
+    "w_touch": 1.7,
+    "w_seen_both": 0.0,
+    "w_lever": 0.0,
+    "w_engagement": 0.0,
+    "w_margin": 0.0,
+    "w_sweep": 0.0,
+}
+
+
 @dataclass(frozen=True)
 class RankingConfig:
     """How the collision-free candidates are ordered (docs/PLANNERS.md, "Ranking").
 
     ``loss`` is the thesis's rule (argmin of the matching loss). ``contacts`` scores what the
-    fingers will close on (:mod:`shapegrasp.planners.contact`):
-
-        score = − w_rms · rms/cm + w_top_down · cos(approach, down) − w_com · |TCP − CoM|/cm
-                + w_points · ln(1 + points between the fingers) + w_alignment · alignment
-                + w_touch · [material in front of both fingers]
-
-    and demotes, below every grasp that passes, those that will close on air: fewer than
-    ``min_region_points`` observed points between the fingers, fewer than ``min_seen_sides``
-    finger sides whose first contact is an observed point (the rest is occlusion shadow), or a
-    match worse than ``max_rms``. The weights are a logistic fit of the harness's outcomes for
-    the top five grasps of 256 plans on household-val (docs/PLANNERS.md), rounded.
+    fingers will close on (:mod:`shapegrasp.planners.contact`) as a linear function of the
+    features in :data:`RANKING_FEATURES`, ``score = Σ w_f · f``, and demotes, below every grasp
+    that passes, those that will close on air: fewer than ``min_region_points`` observed points
+    between the fingers, fewer than ``min_seen_sides`` finger sides whose first contact is an
+    observed point (the rest is occlusion shadow), a match worse than ``max_rms``, or fingers that
+    would reach ``max_sweep_depth`` into the table while closing. A weight left at None comes from
+    the gripper description's ``ranking`` section (weights fitted for that hand from the harness's
+    outcomes on household-train, ``scripts/fit_ranking.py``), else from
+    :data:`REFERENCE_RANKING` (the Franka Hand's).
     """
 
     method: str = "contacts"  # "contacts" or "loss"
-    w_rms: float = 1.1  # per cm of rms matching error (S to R)
-    w_top_down: float = 2.0  # per unit cos of the angle between the approach and straight down
-    w_com: float = 0.1  # per cm between the TCP and the CoM estimate
-    w_points: float = 0.35  # per unit ln(1 + observed object points between the fingers)
-    w_alignment: float = 0.35  # per unit cos between the closing axis and the contact normals
-    w_touch: float = 1.7  # both finger sides have material in front of them
-    max_rms: float = 0.03  # m: a match worse than this is demoted
+    w_rms: float | None = None  # per unit of each feature of RANKING_FEATURES; None: the gripper's, else the reference
+    w_top_down: float | None = None
+    w_com: float | None = None
+    w_points: float | None = None
+    w_shadow: float | None = None
+    w_alignment: float | None = None
+    w_touch: float | None = None
+    w_seen_both: float | None = None
+    w_lever: float | None = None
+    w_engagement: float | None = None
+    w_margin: float | None = None
+    w_sweep: float | None = None
+    max_rms: float = 0.03  # m (at the reference hand size): a match worse than this is demoted
     min_region_points: int = 4  # observed object points between the fingers, fewer: demoted
     min_seen_sides: int = 1  # finger sides whose first contact is an observed point, fewer: demoted
+    max_sweep_depth: float = 0.003  # m: a hand whose fingers, closing, would reach deeper into the table is demoted
     advance: float = 0.0  # m: push the best candidates in along their approach up to this far while free (0: off)
     advance_step: float = 0.003  # m per step of that push
     advance_table: float = 0.0005  # m: fingertips stop this far above the table
     advance_candidates: int = 48  # how many of the best candidates are pushed in
+
+    def weights(self, gripper_weights: dict[str, float] | None = None) -> dict[str, float]:
+        """The effective weights: this config's, then the gripper's, then the reference."""
+        unknown = set(gripper_weights or {}) - set(RANKING_WEIGHTS)
+        if unknown:
+            raise ConfigError(f"unknown ranking weight(s) {sorted(unknown)} in the gripper description; known: {', '.join(RANKING_WEIGHTS)}")
+        out = dict(REFERENCE_RANKING)
+        out.update(gripper_weights or {})
+        out.update({k: getattr(self, k) for k in RANKING_WEIGHTS if getattr(self, k) is not None})
+        return out
 
 
 @dataclass(frozen=True)
@@ -317,8 +368,8 @@ def _validate(cfg: Any) -> None:
     if rk is not None:
         if rk.method not in ("contacts", "loss"):
             raise ConfigError(f"ranking.method must be 'contacts' or 'loss', got {rk.method!r}")
-        _non_negative(rk, "max_rms", "min_region_points", "min_seen_sides", "w_rms", "w_top_down", "w_com", "w_points", "w_alignment", "w_touch")
-        _non_negative(rk, "advance", "advance_table", "advance_candidates")
+        _non_negative(rk, "max_rms", "min_region_points", "min_seen_sides")
+        _non_negative(rk, "advance", "advance_table", "advance_candidates", "max_sweep_depth")
         if not rk.advance_step > 0:
             raise ConfigError(f"ranking.advance_step must be positive, got {rk.advance_step!r}")
     if getattr(cfg, "occlusion_along", "ray") not in ("ray", "normal"):

@@ -127,6 +127,7 @@ class GraspContacts:
     engagement: Tensor  # m: how far the material between the fingers reaches in from the fingertips
     lever: Tensor  # m: distance from the CoM estimate to the closing axis (what turns the object in the hand)
     top_down: Tensor  # cos of the angle between the approach axis and straight down
+    sweep_low: Tensor  # m: lowest point of the closing hand (its sweep) above the table; +inf without a table
 
     def as_dicts(self, order: Tensor) -> list[dict[str, float]]:
         cols = {
@@ -140,6 +141,7 @@ class GraspContacts:
             "engagement": self.engagement,
             "lever": self.lever,
             "top_down": self.top_down,
+            "sweep_low": self.sweep_low,
         }
         vals = {k: v[order].double().cpu().tolist() for k, v in cols.items()}
         return [{k: vals[k][i] for k in cols} for i in range(len(order))]
@@ -156,6 +158,7 @@ def grasp_contacts(
     band: float = 0.004,
     chunk: int = 128,
     single_view: bool = False,
+    sweep_low: Tensor | None = None,
 ) -> GraspContacts:
     """Closing-region analysis of TCP-frame poses ``theta (J, 7)`` against the object.
 
@@ -168,6 +171,7 @@ def grasp_contacts(
         band: a side's contact patch is the material within this of its first contact, m.
         single_view: the normals face the sensor of one depth view (a contact whose normal
             faces away from its finger is then on the unseen back of a surface).
+        sweep_low: ``(J,)`` lowest height of the closing hand above the table (reported as is).
     """
     dev, dt = theta.device, theta.dtype
     J = theta.shape[0]
@@ -208,7 +212,11 @@ def grasp_contacts(
             first_seen = seen_patch.sum(1) * 2 >= patch.sum(1).clamp_min(1)  # the patch is mostly observed
             ss += (has & first_seen).to(dt)
             ts += has.to(dt)
-            a = torch.where(seen_patch, side * cos_y, torch.full_like(cos_y, math.nan)).nanmedian(1).values
+            # Normals of a single view face the sensor, so their sign says which side of a surface
+            # was seen; without a view (a full cloud) it is a guess (away from the centroid, wrong
+            # on the inside of every cup and bowl), and only |cos| is meaningful.
+            c_side = side * cos_y if single_view else cos_y.abs()
+            a = torch.where(seen_patch, c_side, torch.full_like(cos_y, math.nan)).nanmedian(1).values
             a = torch.where(seen_patch.any(1), a, torch.full_like(a, math.nan))
             if single_view:
                 # normals face the sensor: a finger whose observed contact faces away from it
@@ -238,4 +246,5 @@ def grasp_contacts(
         engagement=out["en"],
         lever=out["lv"],
         top_down=out["td"],
+        sweep_low=sweep_low if sweep_low is not None else torch.full((J,), math.inf, dtype=dt, device=dev),
     )

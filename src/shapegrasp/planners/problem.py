@@ -37,6 +37,7 @@ class Problem:
     S_grip: Tensor  # (P, Ns, 3) inner surface in the gripper frame
     tcp: Tensor  # (P, 3) TCP in the gripper frame
     hull_tcp: Tensor  # (P, Nh, 3) extreme points of the hand, TCP frame
+    sweep_tcp: Tensor  # (P, Nw, 3) extreme points of the hand while it closes, TCP frame
     G_tcp: Tensor  # (P, Ng, 3) full surface, TCP frame
     G_w: Tensor  # (P, Ng)
     sdf: StackedField  # preshape SDFs (gripper frame)
@@ -248,6 +249,7 @@ def build_problem(
         S_grip=gt.S,
         tcp=tcp,
         hull_tcp=hull_tcp,
+        sweep_tcp=gt.sweep - tcp[:, None],
         G_tcp=G_tcp,
         G_w=gt.G_w,
         sdf=StackedField.of(gt.sdf_grid, gt.sdf),

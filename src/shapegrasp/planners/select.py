@@ -138,30 +138,61 @@ def free_in_order(
     return order[:checked][free[order[:checked]]][:limit], clear, free, checked
 
 
-def ranking_score(ranking, loss: Tensor, matching_error: Tensor, com_distance: Tensor, contacts) -> Tensor:
+REFERENCE_HAND_SCALE = 0.02406  # m: the Franka Hand's median rms radius of S about the TCP (the ranking's weights were fit on it)
+
+
+def hand_scale(gripper) -> float:
+    """The hand's size for the ranking: the median over preshapes of the rms distance of the inner
+    surface S from the TCP, m (Franka 2.4 cm, KG3 4.9 cm, Barrett 5.7 cm)."""
+    return float(np.median([np.sqrt(((p.points_S - p.tcp) ** 2).sum(1).mean()) for p in gripper.preshapes]))
+
+
+def ranking_features(matching_error: Tensor, com_distance: Tensor, contacts, scale: float = 1.0) -> dict[str, Tensor]:
+    """The ranking's features (:data:`~shapegrasp.planners.config.RANKING_FEATURES`), ``(J,)``
+    each. ``scale`` is the hand's size relative to the Franka's (:func:`hand_scale` over
+    :data:`REFERENCE_HAND_SCALE`): a larger hand's inner surface lies farther from any object it
+    holds (median rms of successful grasps on household-val: Franka 12 mm, KG3 23 mm, Barrett
+    32 mm), so the rms error and the opening margin are measured in units of the hand."""
+    c = contacts
+    dt = matching_error.dtype
+    return {
+        "rms": matching_error.clamp_min(0.0).sqrt() / scale * 100.0,
+        "top_down": c.top_down,
+        "com": com_distance * 100.0,
+        "points": torch.log1p(c.region_seen),
+        "shadow": torch.log1p(c.region_shadow),
+        "alignment": c.alignment,
+        "touch": (c.touch_sides >= 2).to(dt),
+        "seen_both": (c.seen_sides >= 2).to(dt),
+        "lever": c.lever * 100.0,
+        "engagement": c.engagement * 100.0,
+        "margin": (c.opening - c.squeeze) / scale * 100.0,
+        "sweep": c.sweep_low.clamp(-0.01, 0.02) * 100.0,
+    }
+
+
+def ranking_score(
+    ranking, loss: Tensor, matching_error: Tensor, com_distance: Tensor, contacts, scale: float = 1.0, weights: dict | None = None
+) -> Tensor:
     """Ranking value of candidates (higher is better) under a :class:`RankingConfig`.
 
-    ``loss``: minus the loss. ``contacts``: the linear grasp score of :class:`RankingConfig`, each
-    failed check demoting a candidate by one tier (1000), so that a plan still returns its best
-    guesses when no candidate passes everything.
+    ``loss``: minus the loss. ``contacts``: ``Σ w_f · f`` over :func:`ranking_features` with the
+    effective ``weights`` (:meth:`RankingConfig.weights`), each failed check demoting a candidate
+    by one tier (1000), so that a plan still returns its best guesses when no candidate passes
+    everything.
     """
     if ranking is None or ranking.method == "loss":
         return -loss
     dt = loss.dtype
-    rms = matching_error.clamp_min(0.0).sqrt()
+    w = ranking.weights() if weights is None else weights
+    f = ranking_features(matching_error, com_distance, contacts, scale)
+    score = sum(w[f"w_{k}"] * v for k, v in f.items() if w.get(f"w_{k}", 0.0) != 0.0)
     c = contacts
-    score = (
-        -ranking.w_rms * rms * 100.0
-        + ranking.w_top_down * c.top_down
-        - ranking.w_com * com_distance * 100.0
-        + ranking.w_points * torch.log1p(c.region_seen)
-        + ranking.w_alignment * c.alignment
-        + ranking.w_touch * (c.touch_sides >= 2).to(dt)
-    )
     fails = (
-        (rms > ranking.max_rms).to(dt)
+        (f["rms"] > ranking.max_rms * 100.0).to(dt)
         + (c.region_seen < ranking.min_region_points).to(dt)
         + (c.seen_sides < ranking.min_seen_sides).to(dt)
+        + (c.sweep_low < -ranking.max_sweep_depth).to(dt)
     )
     return score - 1e3 * fails
 
@@ -219,7 +250,9 @@ def rank_particles(
     """
     me, cd, loss = matching_metrics(pb, theta, w_com, w_ct)
     contacts = None if ranking is None or ranking.method == "loss" else contacts_of(pb, theta, pb.preshape)
-    score = ranking_score(ranking, loss, me, cd, contacts)
+    scale = hand_scale(pb.gripper) / REFERENCE_HAND_SCALE
+    weights = None if contacts is None else ranking.weights(pb.gripper.description.ranking)
+    score = ranking_score(ranking, loss, me, cd, contacts, scale, weights)
     if contacts is not None and ranking.advance > 0 and ranking.advance_candidates > 0:
         top = torch.argsort(-score, stable=True)[: ranking.advance_candidates]
         pre = pb.preshape[top]
@@ -230,7 +263,7 @@ def rank_particles(
         me, cd, loss = me.clone(), cd.clone(), loss.clone()
         me[top], cd[top], loss[top] = me_t, cd_t, loss_t
         score = score.clone()
-        score[top] = ranking_score(ranking, loss_t, me_t, cd_t, contacts_of(pb, moved, pre))
+        score[top] = ranking_score(ranking, loss_t, me_t, cd_t, contacts_of(pb, moved, pre), scale, weights)
     by_score = torch.argsort(-score, stable=True)
     order, clear, free, checked = free_in_order(pb, theta, pb.preshape, by_score, max_grasps, pregrasp, margin)
     return order, Evaluation(loss, me, cd, clear, free, score), checked, theta
@@ -241,8 +274,13 @@ def contacts_of(pb: Problem, theta: Tensor, preshape: Tensor):
     from shapegrasp.planners.contact import grasp_contacts, hand_geometry
 
     hand = hand_geometry(pb.gripper, pb.device, pb.dtype)
+    low = None
+    if pb.has_table:
+        r3 = Q.to_rotmat(theta[:, 3:])[:, 2, :]  # (J, 3): only z matters
+        low = torch.baddbmm(theta[:, 2:3, None], pb.sweep_tcp[preshape], r3[:, :, None]).squeeze(-1).amin(1)
     return grasp_contacts(
-        theta, preshape, hand, pb.object_points, pb.object_normals(), pb.shadow, pb.com, single_view=pb.viewpoint is not None
+        theta, preshape, hand, pb.object_points, pb.object_normals(), pb.shadow, pb.com,
+        single_view=pb.viewpoint is not None, sweep_low=low,
     )
 
 

@@ -1,0 +1,139 @@
+"""Fit the planners' ranking weights for a hand from the harness's outcomes.
+
+Reads ``eval``/``compare`` runs made with ``--execute-top K`` (every plan's top K grasps executed),
+turns every executed grasp into the ranking's features (``shapegrasp.planners.select.
+ranking_features``, from the grasp's recorded ``quality``), fits an L2-regularised logistic
+regression of "held" on them, and prints the weights as the ``ranking:`` section of a gripper
+description, with the group cross-validated AUC (folds by object) and what re-ranking each plan's
+executed grasps with the fit would have given.
+
+    python scripts/fit_ranking.py --gripper kg3 runs/train_kg3/sgd-icp runs/train_kg3/as-icp
+
+Fit on training objects and judge on validation objects: ``--check DIR ...`` reports the AUC and
+the re-ranked top-1 of the fitted weights on other runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from shapegrasp.grippers import load_gripper
+from shapegrasp.planners.config import RANKING_FEATURES
+from shapegrasp.planners.contact import GraspContacts
+from shapegrasp.planners.select import REFERENCE_HAND_SCALE, hand_scale, ranking_features
+
+NAMES = list(RANKING_FEATURES)
+
+
+def rows(run_dirs: list[str], scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Features ``(n, F)``, outcomes, object names and plan keys of every executed grasp."""
+    X, y, obj, plan = [], [], [], []
+    for d in run_dirs:
+        for line in (Path(d) / "trials.jsonl").read_text().splitlines():
+            r = json.loads(line)
+            for t in r.get("top_k") or []:
+                src = r["grasp"] if t["rank"] == 0 else t
+                q = src.get("quality") or {}
+                if not q or src.get("matching_error") is None or q.get("sweep_low") is None:
+                    continue
+                c = GraspContacts(**{k: torch.tensor([float(q[v] if q[v] is not None else np.inf)], dtype=torch.float64) for k, v in _KEYS.items()})
+                f = ranking_features(
+                    torch.tensor([src["matching_error"]], dtype=torch.float64), torch.tensor([src["com_distance"]], dtype=torch.float64), c, scale
+                )
+                X.append([float(f[k][0]) for k in NAMES])
+                y.append(bool(t["success"]))
+                obj.append(r["object"])
+                plan.append(f"{d}|{r['key']}")
+    return np.asarray(X), np.asarray(y, dtype=np.float64), np.asarray(obj), np.asarray(plan)
+
+
+_KEYS = {
+    "region_seen": "region_points",
+    "region_shadow": "region_shadow",
+    "seen_sides": "seen_sides",
+    "touch_sides": "touch_sides",
+    "alignment": "alignment",
+    "squeeze": "squeeze",
+    "opening": "opening",
+    "engagement": "engagement",
+    "lever": "lever",
+    "top_down": "top_down",
+    "sweep_low": "sweep_low",
+}
+
+
+def fit(X: np.ndarray, y: np.ndarray, l2: float) -> tuple[np.ndarray, float]:
+    """L2-regularised logistic regression by Newton's method on standardised features; weights
+    returned per unit of the raw features (and the intercept, which a ranking does not need)."""
+    mu, sd = X.mean(0), X.std(0)
+    sd[sd < 1e-9] = 1.0
+    Z = np.c_[(X - mu) / sd, np.ones(len(X))]
+    w = np.zeros(Z.shape[1])
+    reg = np.full(Z.shape[1], l2)
+    reg[-1] = 0.0
+    for _ in range(50):
+        p = 1.0 / (1.0 + np.exp(-(Z @ w)))
+        g = Z.T @ (p - y) + reg * w
+        H = (Z * (p * (1 - p))[:, None]).T @ Z + np.diag(reg)
+        step = np.linalg.solve(H, g)
+        w -= step
+        if np.abs(step).max() < 1e-8:
+            break
+    raw = w[:-1] / sd
+    return raw, float(w[-1] - (mu / sd) @ w[:-1])
+
+
+def auc(s: np.ndarray, y: np.ndarray) -> float:
+    order = np.argsort(s, kind="stable")
+    r = np.empty(len(s))
+    r[order] = np.arange(len(s))
+    pos = y > 0.5
+    n1, n0 = pos.sum(), (~pos).sum()
+    return float((r[pos].sum() - n1 * (n1 - 1) / 2) / max(n1 * n0, 1))
+
+
+def reranked(s: np.ndarray, y: np.ndarray, plan: np.ndarray) -> float:
+    """Top-1 success had each plan's executed grasps been ordered by ``s``."""
+    return float(np.mean([y[plan == p][np.argmax(s[plan == p])] for p in np.unique(plan)]))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", help="method folders of eval/compare runs made with --execute-top")
+    ap.add_argument("--gripper", required=True, help="the hand the runs used (for its size)")
+    ap.add_argument("--check", nargs="*", default=[], help="runs to judge the fitted weights on (other objects)")
+    ap.add_argument("--l2", type=float, default=10.0, help="L2 penalty on the standardised weights (default 10)")
+    args = ap.parse_args()
+    scale = hand_scale(load_gripper(args.gripper)) / REFERENCE_HAND_SCALE
+    X, y, obj, plan = rows(args.runs, scale)
+    print(f"{len(y)} executed grasps of {len(np.unique(plan))} plans, {y.mean():.3f} held; hand scale {scale:.2f}")
+    # cross-validation with folds by object
+    objs = np.unique(obj)
+    rng = np.random.default_rng(0)
+    rng.shuffle(objs)
+    cv = np.zeros(len(y))
+    for fold in np.array_split(objs, 5):
+        te = np.isin(obj, fold)
+        w, b = fit(X[~te], y[~te], args.l2)
+        cv[te] = X[te] @ w + b
+    w, b = fit(X, y, args.l2)
+    top1 = float(np.mean([y[(plan == p)][0] for p in np.unique(plan)]))
+    oracle = float(np.mean([y[plan == p].max() for p in np.unique(plan)]))
+    print(f"CV AUC {auc(cv, y):.3f}; top-1 as ranked {top1:.3f}, re-ranked by the CV fit {reranked(cv, y, plan):.3f}, best of the executed {oracle:.3f}")
+    if args.check:
+        Xc, yc, _, pc = rows(args.check, scale)
+        sc = Xc @ w
+        t1 = float(np.mean([yc[pc == p][0] for p in np.unique(pc)]))
+        print(f"check: {len(yc)} grasps, AUC {auc(sc, yc):.3f}; top-1 as ranked {t1:.3f}, re-ranked {reranked(sc, yc, pc):.3f}")
+    print("ranking:")
+    for k, v in zip(NAMES, w):
+        print(f"  w_{k}: {v:.3f}")
+
+
+if __name__ == "__main__":
+    main()
