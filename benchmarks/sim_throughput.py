@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     from shapegrasp.data.objects import fit_scale, load_object, make_box
     from shapegrasp.grippers import load_gripper
     from shapegrasp.sim import poses
-    from shapegrasp.sim.baseline import top_down_grasp
+    from shapegrasp.planners.topdown import top_down_grasp
     from shapegrasp.sim.camera import full_cloud
     from shapegrasp.sim.scene import Scene, SimConfig
     from shapegrasp.sim.trial import TrialConfig, run_trial

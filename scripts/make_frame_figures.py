@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from shapegrasp import viz
+from shapegrasp.reports import plots as viz
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.geometry import transforms as tf
 from shapegrasp.grippers import load_gripper

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from shapegrasp.energy.checkpoint import load_checkpoint, save_checkpoint
-from shapegrasp.energy.data import PairConfig, View, make_pairs
+from shapegrasp.pipelines.dataset import PairConfig, View, make_pairs
 from shapegrasp.energy.model import EnergyModel, EnergyModelConfig
-from shapegrasp.energy.train import TrainConfig, train
+from shapegrasp.pipelines.train import TrainConfig, train
 from shapegrasp.errors import CheckpointError
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.grippers import load_gripper

@@ -12,7 +12,7 @@ from shapegrasp.errors import CheckpointError
 from shapegrasp.grippers import load_gripper
 from shapegrasp.planners import plan
 from shapegrasp.planners.config import config_from_dict
-from shapegrasp.planners.hybrid import EnergyField
+from shapegrasp.energy.field import EnergyField
 from shapegrasp.planners.problem import build_problem
 
 SMALL = dict(conv_widths=(16, 16, 32, 32, 64), feature_dim=16, mlp_widths=(32, 32, 16), object_points=64, gripper_points=32)
@@ -39,7 +39,7 @@ def test_energy_gradient_matches_finite_differences(box_input, model_dir):
     g = load_gripper("franka")
     cfg = config_from_dict("hybrid", FAST)
     pb = build_problem(box_input, g, cfg.init, 64, torch.device("cpu"), 0, dtype=torch.float64)
-    ef = EnergyField(model, pb, 0)
+    ef = EnergyField(model, pb.object_points, pb.com, pb.gripper, 0)
     theta = pb.theta0[:6].clone()
     theta[:, :3] = pb.com + 0.5 * (theta[:, :3] - pb.com)
     pre = torch.zeros(6, dtype=torch.long)
@@ -62,7 +62,7 @@ def _features(ef, th, pre):
     from shapegrasp.geometry import quaternion as Q
 
     cfg = ef.model.config
-    tcp_rel = th[:, :3] - ef.pb.com
+    tcp_rel = th[:, :3] - ef.com
     f_obj = ef.f_obj.expand(len(th), -1)
     if cfg.variant == "pose":
         return f_obj, ef.f_grip[pre], pose_features(tcp_rel, th[:, 3:], cfg.length_scale)

@@ -43,7 +43,7 @@ def _load(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from shapegrasp.viz import draw_cloud
+    from shapegrasp.reports.plots import draw_cloud
 
     points, viewpoint = _load(args)
     crop = None if args.crop is None else (args.crop[:3], args.crop[3:])

@@ -1,5 +1,5 @@
 """``shapegrasp compare``: several planners on identical simulated views, and the report of
-thesis §5.4.2/§5.5.1 (Table 5.1, Figures 5.5, 5.6 and 5.9) — see :mod:`shapegrasp.sim.compare`."""
+thesis §5.4.2/§5.5.1 (Table 5.1, Figures 5.5, 5.6 and 5.9) — see :mod:`shapegrasp.pipelines.compare`."""
 
 from __future__ import annotations
 
@@ -61,8 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from shapegrasp.sim.compare import entry_method, run_compare
-    from shapegrasp.sim.eval import EvalConfig
+    from shapegrasp.pipelines.compare import entry_method, run_compare
+    from shapegrasp.pipelines.eval import EvalConfig
 
     resolve_device(args.device)
     if args.workers is not None and args.workers < 1:
@@ -76,9 +76,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
             raise ConfigError(f"--planner-config given twice for {method}")
         if method not in methods:
             raise ConfigError(f"--planner-config {method}=...: {method} is not in --methods {','.join(methods)}")
-        from shapegrasp.planners.config import config_to_dict, load_config
+        from shapegrasp.planners.config import load_config
 
-        planner_configs[method] = config_to_dict(load_config(entry_method(method), path))
+        planner_configs[method] = load_config(entry_method(method), path)
     base = EvalConfig(
         gripper=args.gripper,
         objects=args.objects,

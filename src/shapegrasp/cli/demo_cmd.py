@@ -31,12 +31,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from shapegrasp import viz
+    from shapegrasp.reports import plots as viz
     from shapegrasp.data.bundled import bundled_view
     from shapegrasp.grippers import load_gripper
     from shapegrasp.io.prepare import prepare
     from shapegrasp.planners import plan
-    from shapegrasp.sim.eval import prepare_object
+    from shapegrasp.pipelines.eval import prepare_object
     from shapegrasp.sim.scene import Scene
     from shapegrasp.sim.trial import run_trial
 
@@ -86,7 +86,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _draw_outcomes(trials: list[dict], path: Path) -> None:
-    from shapegrasp.viz import plt, save
+    from shapegrasp.reports.plots import plt, save
 
     fig, ax = plt.subplots(figsize=(7, 3.2))
     phases = ["lifted", "held", "survived_shake"]

@@ -63,7 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_datagen(args: argparse.Namespace) -> int:
     from shapegrasp.data.objects import resolve_objects
-    from shapegrasp.energy.datagen import DatagenConfig, generate
+    from shapegrasp.pipelines.datagen import DatagenConfig, generate
 
     objects = resolve_objects(args.objects)
     if args.max_objects:
@@ -78,9 +78,9 @@ def cmd_datagen(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from shapegrasp.energy.data import PairConfig, load_views
+    from shapegrasp.pipelines.dataset import PairConfig, load_views
     from shapegrasp.energy.model import EnergyModelConfig
-    from shapegrasp.energy.train import TrainConfig, train
+    from shapegrasp.pipelines.train import TrainConfig, train
     from shapegrasp.grippers import load_gripper
 
     only = None
@@ -123,13 +123,13 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_energy_map(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from shapegrasp.energy.energy_map import draw_energy_map, energy_slice
+    from shapegrasp.pipelines.energy_map import draw_energy_map, energy_slice
     from shapegrasp.io.prepare import prepare
 
     if args.object:
         from shapegrasp.grippers import load_gripper
         from shapegrasp.sim.camera import CameraConfig, render_depth
-        from shapegrasp.sim.eval import prepare_object
+        from shapegrasp.pipelines.eval import prepare_object
         from shapegrasp.sim.scene import Scene
 
         g = load_gripper(args.gripper)

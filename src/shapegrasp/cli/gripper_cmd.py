@@ -42,7 +42,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from shapegrasp.viz import draw_gripper
+    from shapegrasp.reports.plots import draw_gripper
 
     g = load_gripper(args.name)
     path = draw_gripper(g, args.png)

@@ -88,7 +88,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     config = load_config(args.method, args.config) if args.config else None
     result = plan(inp, gripper, method=args.method, config=config, device=device, seed=args.seed, check_fit=not args.no_fit_check)
     result.timing = {"prepare": t_prep, **result.timing}
-    result.stats["input_file"] = str(args.cloud)
+    result.stats.extra["input_file"] = str(args.cloud)
     result.save(args.out)
     n = len(result.grasps)
     print(
@@ -106,7 +106,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if args.png:
         import torch
 
-        from shapegrasp import viz
+        from shapegrasp.reports import plots as viz
         from shapegrasp.geometry import transforms as tf
 
         T = torch.as_tensor(inp.T_cloud_plan, dtype=torch.float64)

@@ -126,7 +126,7 @@ def _category_of(name: str) -> str:
 
 def _contact_sheet(names: list[str], path: str) -> None:
     from shapegrasp.data.household import CATEGORIES, build_household, parse_household_name
-    from shapegrasp.viz import draw_contact_sheet
+    from shapegrasp.reports.plots import draw_contact_sheet
 
     by_cat: dict[str, list[str]] = {}
     for n in names:
@@ -220,23 +220,21 @@ def cmd_execute(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from shapegrasp.sim.eval import EvalConfig, run_eval
+    from shapegrasp.pipelines.eval import EvalConfig, run_eval
 
     resolve_device(args.device)
     if args.workers is not None and args.workers < 1:
         raise ConfigError("--workers must be >= 1")
-    planner_config = ""
+    planner = None
     if args.planner_config:
-        import json
+        from shapegrasp.planners.config import load_config
 
-        from shapegrasp.planners.config import config_to_dict, load_config
-
-        planner_config = json.dumps(config_to_dict(load_config(args.method, args.planner_config)), sort_keys=True)
+        planner = load_config(args.method, args.planner_config)
     cfg = EvalConfig(
         gripper=args.gripper,
         objects=args.objects,
         method=args.method,
-        planner_config=planner_config,
+        planner=planner,
         view=args.view,
         trials=args.trials,
         yaws=tuple(args.yaws),

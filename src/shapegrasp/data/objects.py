@@ -47,6 +47,7 @@ import trimesh
 
 from shapegrasp.data import household
 from shapegrasp.errors import ObjectError
+from shapegrasp.paths import cache_dir
 
 __all__ = [
     "SPLITS",
@@ -486,8 +487,6 @@ def coacd_pieces(
     """CoACD pieces of a mesh, cached under ``cache_dir()/objects`` by a hash of ``source`` (the
     bytes that define the mesh: a file's contents, a generated mesh's vertices and faces) and the
     settings."""
-    from shapegrasp.grippers.gripper import cache_dir
-
     path = where or stem
     h = hashlib.sha256(source)
     h.update(json.dumps(settings.__dict__, sort_keys=True).encode())

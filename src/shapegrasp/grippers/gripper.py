@@ -27,13 +27,14 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from shapegrasp.errors import GripperError
+from shapegrasp.paths import cache_dir
 from shapegrasp.geometry.cloud import farthest_point_indices, voxel_downsample
 from shapegrasp.geometry.grid import GridSpec, trilinear
 from shapegrasp.grippers.description import GripperDescription, load_description
 from shapegrasp.grippers.model import PREFIX, GeomPart, hand_model, joint_qpos, preshape_parts
 from shapegrasp.grippers.sdf import compose_preshape_sdf, hull_planes, part_sdf_grid, segment_hits_hull
 
-__all__ = ["Preshape", "Gripper", "GripperTensors", "load_gripper", "cache_dir"]
+__all__ = ["Preshape", "Gripper", "GripperTensors", "load_gripper"]
 
 BUILD_VERSION = 7  # bump when the derived data changes meaning
 SWEEP_FRACTIONS = (0.25, 0.5, 0.75, 1.0)  # of the way from a preshape to closed, where the closing hand is posed
@@ -41,12 +42,6 @@ SWEEP_FRACTIONS = (0.25, 0.5, 0.75, 1.0)  # of the way from a preshape to closed
 # out a part's grid reads its border value plus the distance to the grid box, an overestimate that
 # is still larger than the band, which is all a collision test needs.
 SDF_BAND = 0.01
-
-
-def cache_dir() -> Path:
-    """Where derived gripper data is cached: ``$SHAPEGRASP_CACHE`` or ``~/.cache/shapegrasp``."""
-    root = os.environ.get("SHAPEGRASP_CACHE")
-    return Path(root).expanduser() if root else Path.home() / ".cache" / "shapegrasp"
 
 
 @dataclass

@@ -49,6 +49,9 @@ class PlanningInput:
         voxel: voxel size used to downsample R, metres.
         n_input: number of points before any processing.
         narrowest_width: smallest extent of R over 64 directions spread on the sphere (metres).
+        points_cloud: ``(K, 3)`` the input points after validation and the crop, cloud frame (not
+            downsampled; for planners that look at the raw cloud, such as the harness's
+            top-down heuristic).
     """
 
     object_points: np.ndarray
@@ -60,6 +63,7 @@ class PlanningInput:
     voxel: float
     n_input: int
     narrowest_width: float
+    points_cloud: np.ndarray | None = None
 
     def to_cloud(self, points_plan: np.ndarray) -> np.ndarray:
         """Map ``(N, 3)`` planning-frame points into the input cloud's frame."""
@@ -230,6 +234,7 @@ def prepare(
         if len(pts) < MIN_OBJECT_POINTS:
             raise CloudError(f"the crop box keeps only {len(pts)} of {n_input} points; check its bounds (metres, cloud frame)")
 
+    pts_in = pts
     # The table plane first: RANSAC on a cheap downsample, a known plane, or z = 0.
     plane = None
     if isinstance(table, str):
@@ -303,4 +308,5 @@ def prepare(
         voxel=float(voxel),
         n_input=n_input,
         narrowest_width=narrowest_width(obj_plan),
+        points_cloud=pts_in,
     )

@@ -1,58 +1,29 @@
-"""Grasp planners. One entry point, :func:`plan`, and one result type, :class:`PlanResult`.
+"""Grasp planners. One entry point, :func:`plan`, one result type, :class:`PlanResult`, and one
+registry of methods (:mod:`shapegrasp.planners.registry`).
 
-Methods: ``sgd-icp`` (thesis chapter 3), ``as-icp`` (chapter 4), and the learned and baseline
-methods registered by their modules (``hybrid``, ``energy``, ``antipodal``, ``random``).
+Methods: ``sgd-icp`` (thesis chapter 3), ``as-icp`` (chapter 4), ``hybrid`` and ``energy``
+(chapter 5), the baselines ``antipodal`` and ``random``, and ``sim-topdown`` (the harness's
+heuristic).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from shapegrasp.errors import ConfigError, ObjectError
+from shapegrasp.errors import ObjectError
+from shapegrasp.planners.registry import REGISTRY, Planner, PlannerSpec
 from shapegrasp.planners.result import Grasp, PlanResult
 
-__all__ = ["plan", "METHODS", "register_method", "Grasp", "PlanResult"]
-
-# name -> (runner(planning_input, gripper, config, device, seed) -> PlanResult, config builder)
-_REGISTRY: dict[str, tuple[Callable, Callable[[dict | None], Any]]] = {}
-_BUILTIN_LOADED = False
-
-
-def register_method(name: str, runner: Callable, config_builder: Callable[[dict | None], Any]) -> None:
-    """Make a planner available to :func:`plan` and the command line."""
-    _REGISTRY[name] = (runner, config_builder)
-
-
-def _register_builtin() -> None:
-    global _BUILTIN_LOADED
-    if _BUILTIN_LOADED:
-        return
-    _BUILTIN_LOADED = True
-    from shapegrasp.planners.as_icp import plan_as_icp
-    from shapegrasp.planners.config import config_from_dict
-    from shapegrasp.planners.sgd_icp import plan_sgd_icp
-
-    register_method("sgd-icp", plan_sgd_icp, lambda d: config_from_dict("sgd-icp", d))
-    register_method("as-icp", plan_as_icp, lambda d: config_from_dict("as-icp", d))
-    for module in ("shapegrasp.planners.hybrid", "shapegrasp.planners.baselines"):
-        try:
-            __import__(module)
-        except ModuleNotFoundError as e:  # optional planners that are not part of this build
-            if e.name != module:
-                raise
+__all__ = ["plan", "methods", "REGISTRY", "Planner", "PlannerSpec", "Grasp", "PlanResult", "load_plan"]
 
 
 def methods() -> tuple[str, ...]:
-    _register_builtin()
-    return tuple(_REGISTRY)
-
-
-METHODS = ("sgd-icp", "as-icp", "hybrid", "energy", "antipodal", "random")  # the methods of this release
+    """The registered method names."""
+    return REGISTRY.names()
 
 
 def plan(
@@ -70,8 +41,9 @@ def plan(
         scene: a :class:`shapegrasp.io.prepare.PlanningInput`, or an ``(N, 3)`` array of points in
             metres (the table, if any, is then found automatically).
         gripper: a built-in name, a description file, or a :class:`~shapegrasp.grippers.Gripper`.
-        method: ``sgd-icp``, ``as-icp``, ``hybrid``, ``energy``, ``antipodal`` or ``random``.
-        config: a config dataclass of the method, or a mapping of the fields to override.
+        method: a registered method (:func:`methods`): ``sgd-icp``, ``as-icp``, ``hybrid``,
+            ``energy``, ``antipodal``, ``random``, ``sim-topdown``.
+        config: an instance of the method's config class, or a mapping of the fields to override.
         device: torch device (``cpu`` or ``cuda``).
         seed: seeds every random choice; seeded runs on the CPU are identical.
         check_fit: refuse an object wider than the gripper's opening in every direction when no
@@ -83,19 +55,16 @@ def plan(
     from shapegrasp.grippers import Gripper, load_gripper
     from shapegrasp.io.prepare import PlanningInput, prepare
 
-    _register_builtin()
-    if method not in _REGISTRY:
-        raise ConfigError(f"unknown method {method!r}; choose from {', '.join(methods())}")
+    spec = REGISTRY.get(method)
+    config = spec.config(config)
     g = gripper if isinstance(gripper, Gripper) else load_gripper(gripper)
     if not isinstance(scene, PlanningInput):
         scene = prepare(np.asarray(scene, dtype=np.float64), table="auto", seed=seed)
-    runner, build = _REGISTRY[method]
-    if config is None or isinstance(config, dict):
-        config = build(config)
-    dev = torch.device(device)
-    result = runner(scene, g, config, dev, int(seed))
-    result.stats.setdefault("narrowest_width", float(scene.narrowest_width))
-    if check_fit and scene.narrowest_width > g.max_opening and not any(_closes_on_object(gr) for gr in result.grasps):
+    result = spec.planner()(scene, g, config, torch.device(device), int(seed))
+    if result.stats.narrowest_width is None:
+        result.stats.narrowest_width = float(scene.narrowest_width)
+    judged = [gr for gr in result.grasps if gr.quality]  # a heuristic without the contact analysis is not judged
+    if check_fit and scene.narrowest_width > g.max_opening and len(judged) == len(result.grasps) and not any(map(_closes_on_object, judged)):
         # Wider than the opening as a whole is no reason to refuse: rims, handles and edges fit.
         # Refuse only when no grasp has any part of the object between its fingers.
         raise ObjectError(

@@ -21,17 +21,17 @@ Bandwidths follow the median heuristic unless fixed. ``γ(k) = (mod(k, T/C)/(T/C
 from __future__ import annotations
 
 import math
-import time
 
 import torch
 from torch import Tensor
 
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.planners.config import ASICPConfig
-from shapegrasp.planners.icp import History, evaluate, lift_off_table, run_sgd
+from shapegrasp.planners.icp import History, SGDLoop, evaluate, lift_off_table, run_sgd
 from shapegrasp.planners.problem import Problem, problem_for
 from shapegrasp.planners.result import PlanResult
 from shapegrasp.planners.sgd_icp import finish
+from shapegrasp.planners.stats import StageTimer
 
 __all__ = ["plan_as_icp", "anneal", "svgd_direction"]
 
@@ -105,9 +105,9 @@ def svgd_update(pb: Problem, theta: Tensor, grad: Tensor, gamma: float, cfg: ASI
 
 
 def plan_as_icp(planning_input, gripper, cfg: ASICPConfig, device: torch.device, seed: int) -> PlanResult:
-    t0 = time.perf_counter()
+    timer = StageTimer()
     pb = problem_for(planning_input, gripper, cfg, device, seed)
-    t1 = time.perf_counter()
+    timer.lap("setup")
     total = cfg.iterations
     ramp = max(cfg.batch_fraction * total, 1.0)
     frac = lambda k: min(k + 1, ramp) / ramp  # noqa: E731
@@ -122,21 +122,6 @@ def plan_as_icp(planning_input, gripper, cfg: ASICPConfig, device: torch.device,
         hist.loss.append(float(step.loss.mean()))
         hist.colliding.append(int(step.colliding.sum()))
         hist.converged.append(0)
-    theta, converged = run_sgd(
-        pb,
-        theta,
-        cfg.sgd_iterations,
-        cfg.svgd_iterations,
-        frac,
-        cfg.w_com,
-        cfg.w_ct,
-        cfg.convergence,
-        cfg.lr_translation,
-        cfg.lr_rotation,
-        cfg.table_clearance,
-        cfg.table_step,
-        cfg.collision_margin,
-        hist,
-    )
-    t2 = time.perf_counter()
-    return finish("as-icp", pb, theta, converged, cfg, planning_input, (t0, t1, t2), hist, extra_stats={"svgd_iterations": cfg.svgd_iterations})
+    theta, converged = run_sgd(pb, theta, SGDLoop.of(cfg, cfg.sgd_iterations, cfg.svgd_iterations, frac), hist)
+    timer.lap("optimise")
+    return finish("as-icp", pb, theta, converged, cfg, planning_input, timer, hist, extra_stats={"svgd_iterations": cfg.svgd_iterations})

@@ -14,7 +14,6 @@ Every candidate is one row of a batched tensor program; the formulas are in docs
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -25,13 +24,13 @@ from torch import Tensor
 
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.grippers.gripper import Gripper
-from shapegrasp.planners import register_method
 from shapegrasp.planners.contact import SYMMETRY_TOLERANCE, HandGeometry, estimate_normals, hand_geometry
-from shapegrasp.planners.config import AntipodalConfig, InitConfig, RandomConfig, config_from_dict, config_to_dict
+from shapegrasp.planners.config import AntipodalConfig, InitConfig, RandomConfig
 from shapegrasp.planners.icp import hand_min_z
 from shapegrasp.planners.problem import Problem, build_problem
 from shapegrasp.planners.result import PlanResult
 from shapegrasp.planners.select import Evaluation, free_in_order, matching_metrics, to_grasps
+from shapegrasp.planners.stats import PlanStats, StageTimer
 
 __all__ = [
     "HandGeometry",
@@ -282,38 +281,18 @@ def _free_in_order(pb: Problem, theta: Tensor, pre: Tensor, order: Tensor, limit
     return order, clear, checked
 
 
-def _package(method, pb, theta, pre, order, clear, score, cfg, planning_input, timing, stats) -> PlanResult:
+def _grasps(pb, theta, pre, order, clear, score, planning_input) -> list:
     """Grasps via the shared helpers, with matching error and CoM distance as the ICP planners report them."""
     J = theta.shape[0]
     nan = torch.full((J,), float("nan"), dtype=theta.dtype, device=theta.device)
     me, cd = nan.clone(), nan.clone()
     if order.numel():
-        sub = dataclasses.replace(pb, preshape=pre[order])
-        me_o, cd_o, _ = matching_metrics(sub, theta[order], 0.0, 1.0)
+        me_o, cd_o, _ = matching_metrics(pb, theta[order], 0.0, 1.0, preshape=pre[order])
         me[order], cd[order] = me_o, cd_o
     free = torch.zeros(J, dtype=torch.bool, device=theta.device)
     free[order] = True
     ev = Evaluation(loss=-score, matching_error=me, com_distance=cd, clearance=clear, free=free)
-    grasps = to_grasps(pb, theta, order, ev, score, planning_input.T_cloud_plan, preshape=pre)
-    stats.update(
-        {
-            "returned": len(grasps),
-            "object_points": int(pb.object_points.shape[0]),
-            "scene_points": int(pb.scene_points.shape[0]),
-            "input_points": int(getattr(planning_input, "n_input", 0)),
-            "voxel": float(getattr(planning_input, "voxel", 0.0)),
-            "device": str(pb.device),
-        }
-    )
-    return PlanResult(
-        method=method,
-        gripper=pb.gripper.name,
-        grasps=grasps,
-        timing=timing,
-        config=config_to_dict(cfg),
-        stats=stats,
-        frame={"T_cloud_plan": [float(v) for v in planning_input.T_cloud_plan], "has_table": bool(planning_input.has_table)},
-    )
+    return to_grasps(pb, theta, order, ev, score, planning_input.T_cloud_plan, preshape=pre)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -322,36 +301,43 @@ def _package(method, pb, theta, pre, order, clear, score, cfg, planning_input, t
 
 def plan_antipodal(planning_input, gripper: Gripper, cfg: AntipodalConfig, device: torch.device, seed: int) -> PlanResult:
     """GPD-style antipodal baseline: sample, push, fit a preshape, reject collisions, rank by quality."""
-    t0 = time.perf_counter()
+    timer = StageTimer()
     pb = baseline_problem(planning_input, gripper, cfg.max_inner_points, device, seed)
-    t1 = time.perf_counter()
+    timer.lap("setup")
     cand, stages = antipodal_candidates(pb, planning_input, cfg, seed)
-    t2 = time.perf_counter()
+    timer.lap("optimise")
+    # estimating the normals is set-up, not search
+    timer.stages["setup"] += stages["normals"]
+    timer.stages["optimise"] -= stages["normals"]
     valid_idx = cand.valid.nonzero().squeeze(1)
     order = valid_idx[torch.argsort(-cand.score[valid_idx], stable=True)]
     order, clear, checked = _free_in_order(pb, cand.theta, cand.preshape, order, cfg.max_grasps, cfg.pregrasp_above_table)
-    stats = {
-        "particles": int(cand.theta.shape[0]),
-        "candidates": int(cand.theta.shape[0]),
-        "surface_points": int(len(torch.unique(cand.seed_point))),
-        "partners_found": float(cand.has_partner.to(torch.float64).mean()),
-        "valid_after_scan": int(cand.valid.sum()),
-        "force_closure": int((cand.force_closure & cand.valid).sum()),
-        "collision_checked": int(checked),
-        "stage_seconds": {"setup": t1 - t0, **stages},
-    }
-    res = _package("antipodal", pb, cand.theta, cand.preshape, order, clear, cand.score, cfg, planning_input, {}, stats)
-    t3 = time.perf_counter()
-    res.timing = {"setup": t1 - t0 + stages["normals"], "optimise": t2 - t1 - stages["normals"], "select": t3 - t2, "total": t3 - t0}
-    return res
+    grasps = _grasps(pb, cand.theta, cand.preshape, order, clear, cand.score, planning_input)
+    timer.lap("select")
+    stats = PlanStats.of_input(
+        planning_input,
+        pb,
+        particles=int(cand.theta.shape[0]),
+        preshapes=pb.P,
+        collision_checked=int(checked),
+        extra={
+            "candidates": int(cand.theta.shape[0]),
+            "surface_points": int(len(torch.unique(cand.seed_point))),
+            "partners_found": float(cand.has_partner.to(torch.float64).mean()),
+            "valid_after_scan": int(cand.valid.sum()),
+            "force_closure": int((cand.force_closure & cand.valid).sum()),
+            "stage_seconds": {"setup": timer.stages["setup"] - stages["normals"], **stages},
+        },
+    )
+    return PlanResult.of_planner("antipodal", gripper, grasps, timer, cfg, stats, planning_input)
 
 
 def plan_random(planning_input, gripper: Gripper, cfg: RandomConfig, device: torch.device, seed: int) -> PlanResult:
     """Random-pose floor: uniform rotations, TCP near a random object point, random preshape;
     collision-filtered like ``antipodal`` and ranked at random (seeded)."""
-    t0 = time.perf_counter()
+    timer = StageTimer()
     pb = baseline_problem(planning_input, gripper, cfg.max_inner_points, device, seed)
-    t1 = time.perf_counter()
+    timer.lap("setup")
     gen = torch.Generator(device="cpu").manual_seed(int(seed))
     J, N = cfg.samples, pb.object_points.shape[0]
     pick = torch.randint(N, (J,), generator=gen)
@@ -361,15 +347,10 @@ def plan_random(planning_input, gripper: Gripper, cfg: RandomConfig, device: tor
     score = torch.rand(J, generator=gen, dtype=torch.float64).to(device=device, dtype=pb.dtype)  # the ranking: random
     t_tcp = pb.object_points[pick.to(device)] + noise.to(device=device, dtype=pb.dtype)
     theta = torch.cat([t_tcp, q.to(device=device, dtype=pb.dtype)], dim=-1)  # (J, 7)
-    t2 = time.perf_counter()
+    timer.lap("optimise")
     order = torch.argsort(-score, stable=True)
     order, clear, checked = _free_in_order(pb, theta, pre, order, cfg.max_grasps, cfg.pregrasp_above_table)
-    stats = {"particles": J, "samples": J, "collision_checked": int(checked)}
-    res = _package("random", pb, theta, pre, order, clear, score, cfg, planning_input, {}, stats)
-    t3 = time.perf_counter()
-    res.timing = {"setup": t1 - t0, "optimise": t2 - t1, "select": t3 - t2, "total": t3 - t0}
-    return res
-
-
-register_method("antipodal", plan_antipodal, lambda d: config_from_dict("antipodal", d))
-register_method("random", plan_random, lambda d: config_from_dict("random", d))
+    grasps = _grasps(pb, theta, pre, order, clear, score, planning_input)
+    timer.lap("select")
+    stats = PlanStats.of_input(planning_input, pb, particles=J, preshapes=pb.P, collision_checked=int(checked), extra={"samples": J})
+    return PlanResult.of_planner("random", gripper, grasps, timer, cfg, stats, planning_input)

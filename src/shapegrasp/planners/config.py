@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+import dacite
 import yaml
 
 from shapegrasp.errors import ConfigError
@@ -25,10 +26,12 @@ __all__ = [
     "ASICPConfig",
     "AntipodalConfig",
     "RandomConfig",
+    "HybridConfig",
+    "TopDownConfig",
+    "parse_config",
     "config_from_dict",
     "config_to_dict",
     "load_config",
-    "DEFAULTS",
 ]
 
 
@@ -253,6 +256,53 @@ class RandomConfig:
         _non_negative(self, "position_noise", "max_inner_points", "max_grasps")
 
 
+@dataclass(frozen=True)
+class HybridConfig:
+    """Stein energy-based grasp (Algorithm 5.1, §5.3.4)."""
+
+    model: str | None = None  # checkpoint folder; None: the model shipped for the gripper
+    iterations: int = 40  # K
+    lr: float = 0.01  # Adam learning rate (§5.3.4)
+    match_scale: float = 100.0  # the 100 of w = 100 tanh(|∇E| / |ḡ|) (eq. 5.9)
+    bandwidth_translation: float = 0.0025  # RBF bandwidth h on the TCP position, m² (fixed, §5.3.4)
+    bandwidth_rotation: float | None = None  # None: median heuristic (eq. 5.8)
+    anneal_cycles: int = 5  # γ(k) of eq. 4.6
+    anneal_power: float = 2.0
+    regularize: bool = True  # the decaying ICP term (1 − k/K) ḡ of eq. 5.11
+    reference_preshape: int = 0  # preshape used while optimising (index)
+    w_com: float = 1.0  # ICP loss weights (eq. 4.2)
+    w_ct: float = 1.0
+    batch_fraction: float = 2.0 / 3.0  # mini-batch ramp, as AS-ICP
+    select_energy: float = 1.0  # weight of norm(energy) in the final choice
+    select_matching: float = 1.0  # weight of norm(matching error); 0 for energy only
+    partial_error: float = 1.0  # weight of PartialError (eq. 5.12; the thesis's best variant uses it)
+    point_in_grasp: float = 1.0  # weight of PointInGrasp (eq. 5.13; likewise)
+    table_clearance: float = 0.005
+    table_step: float = 0.001
+    collision_points: int = 256
+    collision_margin: float = 0.0
+    standoff: float = 0.003
+    max_inner_points: int = 128
+    max_grasps: int = 50
+    clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
+    occlusion_depth: float = 0.02  # single views: assume material this far behind each seen point along its camera ray, m (0: off)
+    energy_only: bool = False  # the "energy" method: no ICP terms at all
+    init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=100, top_down=6))
+
+
+@dataclass(frozen=True)
+class TopDownConfig:
+    """The harness's top-down heuristic (``sim-topdown``, :mod:`shapegrasp.planners.topdown`)."""
+
+    preshape: int | None = None  # preshape index (None: the first, the widest of the built-in hands)
+    tip_clearance: float = 0.012  # m: fingertips this far above the table
+
+    def validate(self) -> None:
+        _non_negative(self, "tip_clearance")
+        if self.preshape is not None and self.preshape < 0:
+            raise ConfigError(f"preshape must be a preshape index >= 0, got {self.preshape}")
+
+
 def _positive(cfg: Any, *names: str) -> None:
     for n in names:
         if not getattr(cfg, n) > 0:
@@ -263,9 +313,6 @@ def _non_negative(cfg: Any, *names: str) -> None:
     for n in names:
         if not getattr(cfg, n) >= 0:
             raise ConfigError(f"{n} must not be negative (got {getattr(cfg, n)!r})")
-
-
-DEFAULTS = {"sgd-icp": SGDICPConfig, "as-icp": ASICPConfig, "antipodal": AntipodalConfig, "random": RandomConfig}
 
 
 def config_to_dict(cfg: Any) -> dict[str, Any]:
@@ -281,61 +328,56 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
     return plain(cfg)
 
 
-def _build(cls, data: dict[str, Any], where: str):
+def _number(v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise TypeError(f"expected a number, got {v!r}")
+    if not math.isfinite(float(v)):
+        raise TypeError(f"must be finite, got {v!r}")
+    return float(v)
+
+
+def _integer(v: Any) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer():
+        raise TypeError(f"expected an integer, got {v!r}")
+    return int(v)
+
+
+_DACITE = dacite.Config(strict=True, cast=[tuple], type_hooks={float: _number, int: _integer})
+
+
+def parse_config(cls: type, data: dict[str, Any] | None, where: str = "") -> Any:
+    """An instance of the config dataclass ``cls`` from a (partial) mapping, missing fields at their
+    defaults, with nested configs, unions with None and tuples typed by dacite; every mistake is a
+    one-line :class:`ConfigError` naming the field."""
+    where = where or cls.__name__
+    if data is None:
+        data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping")
-    names = {f.name: f for f in fields(cls)}
-    unknown = set(data) - set(names)
-    if unknown:
-        raise ConfigError(f"{where}: unknown option(s) {sorted(unknown)}; known: {sorted(names)}")
-    kwargs = {}
-    for k, v in data.items():
-        f = names[k]
-        default = getattr(cls(), k)
-        kind = str(f.type)  # the annotation as written (postponed evaluation)
-        if v is None and "None" in kind:
-            kwargs[k] = None
-        elif dataclasses.is_dataclass(default):
-            kwargs[k] = _build(type(default), v, f"{where}.{k}")
-        elif kind.startswith("tuple") or isinstance(default, tuple):
-            if not isinstance(v, (list, tuple)):
-                raise ConfigError(f"{where}.{k}: expected a list, got {v!r}")
-            kwargs[k] = tuple(tuple(x) if isinstance(x, (list, tuple)) else x for x in v)
-        elif kind.startswith("bool"):
-            if not isinstance(v, bool):
-                raise ConfigError(f"{where}.{k}: expected true or false, got {v!r}")
-            kwargs[k] = v
-        elif kind.startswith("int"):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer():
-                raise ConfigError(f"{where}.{k}: expected an integer, got {v!r}")
-            kwargs[k] = int(v)
-        elif kind.startswith("float"):
-            try:
-                kwargs[k] = float(v)
-            except (TypeError, ValueError):
-                raise ConfigError(f"{where}.{k}: expected a number, got {v!r}") from None
-            if not math.isfinite(kwargs[k]):
-                raise ConfigError(f"{where}.{k}: must be finite")
-        elif kind.startswith("str"):
-            if not isinstance(v, str):
-                raise ConfigError(f"{where}.{k}: expected a string, got {v!r}")
-            kwargs[k] = v
-        else:
-            kwargs[k] = v
-    return cls(**kwargs)
+        raise ConfigError(f"{where}: expected a mapping of options, got {type(data).__name__}")
+    try:
+        cfg = dacite.from_dict(cls, data, config=_DACITE)
+    except dacite.UnexpectedDataError as e:
+        known = sorted(f.name for f in fields(cls))
+        raise ConfigError(f"{where}: unknown option(s) {sorted(e.keys)}; known: {known}") from None
+    except dacite.WrongTypeError as e:
+        raise ConfigError(f"{where}.{e.field_path}: expected {_type_name(e.field_type)}, got {e.value!r}") from None
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{where}: {e}") from None
+    except dacite.DaciteError as e:
+        raise ConfigError(f"{where}: {e}") from None
+    _validate(cfg)
+    return cfg
+
+
+def _type_name(t: Any) -> str:
+    return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(t, str(t).replace("typing.", ""))
 
 
 def config_from_dict(method: str, data: dict[str, Any] | None) -> Any:
-    """Config of ``method`` from a (partial) mapping; missing fields keep their defaults."""
-    if method not in DEFAULTS:
-        from shapegrasp.planners import methods
+    """Config of planner ``method`` from a (partial) mapping; missing fields keep their defaults."""
+    from shapegrasp.planners.registry import REGISTRY
 
-        methods()  # planners that live in their own modules register their configs on import
-    if method not in DEFAULTS:
-        raise ConfigError(f"no configuration for method {method!r}")
-    cfg = _build(DEFAULTS[method], data or {}, method)
-    _validate(cfg)
-    return cfg
+    return parse_config(REGISTRY.get(method).config_class, data, method)
 
 
 def load_config(method: str, path: str) -> Any:
@@ -346,6 +388,8 @@ def load_config(method: str, path: str) -> Any:
         raise ConfigError(f"cannot read config {path}: {e.strerror}") from None
     except yaml.YAMLError as e:
         raise ConfigError(f"cannot parse config {path}: {str(e).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config {path} must be a mapping of options (YAML), got {type(data).__name__}")
     return config_from_dict(method, data.get(method, data))
 
 

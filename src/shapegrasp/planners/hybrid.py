@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -31,125 +30,22 @@ import torch
 from scipy.spatial import ConvexHull
 from torch import Tensor
 
-from shapegrasp.energy.checkpoint import load_checkpoint, pretrained_path
-from shapegrasp.energy.model import EnergyModel, pose_features
-from shapegrasp.energy.train import gripper_clouds
+from shapegrasp.energy.checkpoint import pretrained_path
+from shapegrasp.energy.field import EnergyField, load_energy_model
 from shapegrasp.errors import CheckpointError
 from shapegrasp.geometry import quaternion as Q
-from shapegrasp.planners import register_method
 from shapegrasp.planners.as_icp import anneal, svgd_direction
-from shapegrasp.planners.config import DEFAULTS, InitConfig, config_from_dict, config_to_dict
+from shapegrasp.planners.config import HybridConfig
 from shapegrasp.planners.icp import History, evaluate, lift_off_table
 from shapegrasp.planners.matching import transform
 from shapegrasp.planners.problem import Problem, build_problem
 from shapegrasp.planners.result import PlanResult
 from shapegrasp.planners.select import Evaluation, grasp_free, to_grasps
+from shapegrasp.planners.stats import PlanStats, StageTimer
 
-__all__ = ["HybridConfig", "plan_hybrid", "plan_energy", "EnergyField", "load_energy_model"]
-
-
-@dataclass(frozen=True)
-class HybridConfig:
-    """Stein energy-based grasp (Algorithm 5.1, §5.3.4)."""
-
-    model: str | None = None  # checkpoint folder; None: the model shipped for the gripper
-    iterations: int = 40  # K
-    lr: float = 0.01  # Adam learning rate (§5.3.4)
-    match_scale: float = 100.0  # the 100 of w = 100 tanh(|∇E| / |ḡ|) (eq. 5.9)
-    bandwidth_translation: float = 0.0025  # RBF bandwidth h on the TCP position, m² (fixed, §5.3.4)
-    bandwidth_rotation: float | None = None  # None: median heuristic (eq. 5.8)
-    anneal_cycles: int = 5  # γ(k) of eq. 4.6
-    anneal_power: float = 2.0
-    regularize: bool = True  # the decaying ICP term (1 − k/K) ḡ of eq. 5.11
-    reference_preshape: int = 0  # preshape used while optimising (index)
-    w_com: float = 1.0  # ICP loss weights (eq. 4.2)
-    w_ct: float = 1.0
-    batch_fraction: float = 2.0 / 3.0  # mini-batch ramp, as AS-ICP
-    select_energy: float = 1.0  # weight of norm(energy) in the final choice
-    select_matching: float = 1.0  # weight of norm(matching error); 0 for energy only
-    partial_error: float = 1.0  # weight of PartialError (eq. 5.12; the thesis's best variant uses it)
-    point_in_grasp: float = 1.0  # weight of PointInGrasp (eq. 5.13; likewise)
-    table_clearance: float = 0.005
-    table_step: float = 0.001
-    collision_points: int = 256
-    collision_margin: float = 0.0
-    standoff: float = 0.003
-    max_inner_points: int = 128
-    max_grasps: int = 50
-    clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
-    occlusion_depth: float = 0.02  # single views: assume material this far behind each seen point along its camera ray, m (0: off)
-    energy_only: bool = False  # the "energy" method: no ICP terms at all
-    init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=100, top_down=6))
+__all__ = ["HybridConfig", "plan_hybrid", "plan_energy"]
 
 
-DEFAULTS["hybrid"] = HybridConfig
-DEFAULTS["energy"] = HybridConfig
-
-
-_MODELS: dict[tuple[str, str], tuple[EnergyModel, dict, float]] = {}
-
-
-def load_energy_model(path: str | None, gripper: str, device: torch.device) -> tuple[EnergyModel, dict, float]:
-    """The energy model (memoised per folder and device) and the seconds its loading took."""
-    folder = Path(path) if path else pretrained_path(gripper)
-    if not path and not folder.is_dir():
-        raise CheckpointError(
-            f"no pretrained energy model ships for gripper {gripper!r}; train one with `shapegrasp train` "
-            "and pass it with --config (model: PATH)"
-        )
-    key = (str(folder.resolve()), str(device))
-    if key not in _MODELS:
-        t = time.perf_counter()
-        model, cfg = load_checkpoint(folder, device=device, gripper=gripper)
-        _MODELS[key] = (model, cfg, time.perf_counter() - t)
-        return _MODELS[key]
-    model, cfg, _ = _MODELS[key]
-    if cfg.get("gripper") != gripper:
-        raise CheckpointError(f"model {folder} was trained for gripper {cfg.get('gripper')!r}, not {gripper!r}")
-    return model, cfg, 0.0
-
-
-class EnergyField:
-    """The model's energy and its pose gradient for the particles of one plan.
-
-    The object cloud is encoded once per plan and every preshape's gripper cloud once (the
-    ``pose`` variant), so an iteration costs one small MLP pass and its backward. The ``posed``
-    variant re-encodes the posed gripper cloud of every particle at every call.
-    """
-
-    def __init__(self, model: EnergyModel, pb: Problem, seed: int):
-        self.model = model
-        self.pb = pb
-        cfg = model.config
-        dev, dt = pb.device, next(model.parameters()).dtype
-        self.dtype = dt
-        rng = np.random.default_rng(seed)
-        R = pb.object_points.detach().cpu().numpy()
-        pick = rng.choice(len(R), cfg.object_points, replace=len(R) < cfg.object_points)
-        obj = torch.as_tensor(R[pick], dtype=dt, device=dev) - pb.com.to(dt)
-        self.grip = torch.as_tensor(gripper_clouds(pb.gripper, cfg.gripper_points), dtype=dt, device=dev)  # (P, M, 3)
-        with torch.no_grad():
-            self.f_obj = model.encode_object(obj[None])  # (1, F)
-            self.f_grip = model.encode_gripper(self.grip) if cfg.variant == "pose" else None  # (P, F)
-
-    def energy(self, theta: Tensor, preshape: Tensor) -> Tensor:
-        cfg = self.model.config
-        th = theta.to(self.dtype)
-        tcp_rel = th[:, :3] - self.pb.com.to(self.dtype)
-        q = th[:, 3:]
-        f_obj = self.f_obj.expand(len(th), -1)
-        if cfg.variant == "pose":
-            return self.model.energy_from_features(f_obj, self.f_grip[preshape], pose_features(tcp_rel, q, cfg.length_scale))
-        posed = Q.rotate(q[:, None, :], self.grip[preshape]) + tcp_rel[:, None, :]
-        return self.model.energy_from_features(f_obj, self.model.encode_gripper(posed))
-
-    def energy_and_grad(self, theta: Tensor, preshape: Tensor) -> tuple[Tensor, Tensor]:
-        """``E (J,)`` and ``∂E/∂θ (J, 7)``."""
-        with torch.enable_grad():
-            th = theta.detach().to(self.dtype).requires_grad_(True)
-            e = self.energy(th, preshape)
-            (g,) = torch.autograd.grad(e.sum(), th)
-        return e.detach().to(theta.dtype), g.to(theta.dtype)
 
 
 def _norm01(x: Tensor) -> Tensor:
@@ -218,20 +114,19 @@ def _matching_all_preshapes(pb: Problem, theta: Tensor) -> Tensor:
 
 
 def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed: int, method: str) -> PlanResult:
-    t0 = time.perf_counter()
+    timer = StageTimer()
     model, model_cfg, load_s = load_energy_model(cfg.model, gripper.name, device)
-    t_load = time.perf_counter()
+    timer.lap("load")
     pb = build_problem(planning_input, gripper, cfg.init, cfg.collision_points, device, seed, standoff=cfg.standoff, max_inner=cfg.max_inner_points, occlusion_depth=cfg.occlusion_depth)
     if not 0 <= cfg.reference_preshape < pb.P:
         raise CheckpointError(f"reference_preshape {cfg.reference_preshape} is not a preshape of {gripper.name}")
     n = pb.n
     ref = torch.full((n,), cfg.reference_preshape, dtype=torch.long, device=device)
     pb = dataclasses.replace(pb, P=pb.P, preshape=ref, theta0=pb.theta0[:n].clone())
-    ef = EnergyField(model, pb, seed)
-    t1 = time.perf_counter()
+    ef = EnergyField(model, pb.object_points, pb.com, pb.gripper, seed)
+    timer.lap("setup")
 
     theta = pb.theta0.clone()
-    q0 = theta[:, 3:].clone()
     opt_theta = theta.clone().requires_grad_(True)
     adam = torch.optim.Adam([opt_theta], lr=cfg.lr)
     K = cfg.iterations
@@ -271,7 +166,7 @@ def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed:
         theta = lift_off_table(pb, new, step.min_z, cfg.table_clearance, cfg.table_step)
         hist.loss.append(float(E.mean()))
         hist.colliding.append(int(step.colliding.sum()))
-    t2 = time.perf_counter()
+    timer.lap("optimise")
 
     # final choice (Algorithm 5.1 lines 10-13)
     P = pb.P
@@ -306,39 +201,27 @@ def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed:
         order = order[: cfg.max_grasps]
     ev = Evaluation(loss=-score, matching_error=me, com_distance=com_distance, clearance=clear, free=free)
     grasps = to_grasps(pb, theta, order, ev, score, planning_input.T_cloud_plan, energy=energy, preshape=chosen)
-    t3 = time.perf_counter()
-    return PlanResult(
-        method=method,
-        gripper=gripper.name,
-        grasps=grasps,
-        timing={
-            "model_load": load_s,
-            "setup": t1 - t_load,
-            "energy_gradient": t_energy,
-            "icp": t_icp,
-            "optimise": t2 - t1,
-            "select": t3 - t2,
-            "total": t3 - t0,
-        },
-        config=config_to_dict(cfg),
-        stats={
-            "particles": J,
-            "preshapes": P,
+    timer.lap("select")
+    # the model was loaded once (memoised): its own load time, not the (tiny) lookup's
+    del timer.stages["load"]
+    timer.stages = {"model_load": load_s, **timer.stages, "energy_gradient": t_energy, "icp": t_icp}
+    stats = PlanStats.of_input(
+        planning_input,
+        pb,
+        particles=J,
+        preshapes=P,
+        collision_checked=int(free.numel()),
+        extra={
             "collision_free": int(free.sum()),
-            "returned": len(grasps),
             "model": str(Path(cfg.model) if cfg.model else pretrained_path(gripper.name)),
             "model_variant": model.config.variant,
-            "object_points": int(pb.object_points.shape[0]),
-            "scene_points": int(pb.scene_points.shape[0]),
-            "input_points": int(getattr(planning_input, "n_input", 0)),
-            "voxel": float(getattr(planning_input, "voxel", 0.0)),
-            "device": str(device),
             "energy_history": hist.loss,
             "colliding_history": hist.colliding,
             "trained_on": model_cfg.get("training", {}).get("data", {}),
         },
-        frame={"T_cloud_plan": [float(v) for v in planning_input.T_cloud_plan], "has_table": bool(planning_input.has_table)},
     )
+    result = PlanResult.of_planner(method, gripper, grasps, timer, cfg, stats, planning_input)
+    return result
 
 
 def plan_hybrid(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed: int) -> PlanResult:
@@ -349,7 +232,3 @@ def plan_energy(planning_input, gripper, cfg: HybridConfig, device: torch.device
     # Energy only: no ICP term, and the ranking is the energy's alone (no eq. 5.12/5.13 terms).
     cfg = dataclasses.replace(cfg, energy_only=True, select_matching=0.0, partial_error=0.0, point_in_grasp=0.0)
     return _run(planning_input, gripper, cfg, device, seed, "energy")
-
-
-register_method("hybrid", plan_hybrid, lambda d: config_from_dict("hybrid", d))
-register_method("energy", plan_energy, lambda d: config_from_dict("energy", d))

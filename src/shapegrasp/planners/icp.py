@@ -6,6 +6,7 @@ loop is over iterations.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -15,7 +16,7 @@ from shapegrasp.geometry import quaternion as Q
 from shapegrasp.planners.matching import collide, matching_loss_and_grad
 from shapegrasp.planners.problem import Problem
 
-__all__ = ["Step", "evaluate", "sgd_update", "lift_off_table", "hand_min_z", "run_sgd", "History"]
+__all__ = ["Step", "evaluate", "sgd_update", "lift_off_table", "hand_min_z", "run_sgd", "SGDLoop", "History"]
 
 
 @dataclass
@@ -112,25 +113,44 @@ def lift_off_table(pb: Problem, theta: Tensor, min_z: Tensor, clearance: float, 
     return theta
 
 
-def run_sgd(
-    pb: Problem,
-    theta: Tensor,
-    iterations: int,
-    k0: int,
-    batch_fraction_of,
-    w_com: float,
-    w_ct: float,
-    tol: float,
-    lr_t: float,
-    lr_r: float,
-    clearance: float,
-    table_step: float,
-    margin: float,
-    history: History | None = None,
-) -> tuple[Tensor, Tensor]:
-    """Iterations ``k0 .. k0 + iterations - 1`` of batched SGD-ICP.
+@dataclass(frozen=True)
+class SGDLoop:
+    """The settings of one run of batched SGD-ICP iterations (Algorithm 3.1 lines 4-28)."""
 
-    A particle whose relative loss change ρ falls to ``tol`` while free of collisions is
+    iterations: int  # how many iterations
+    start: int  # index k of the first one (the mini-batch schedule depends on it)
+    batch_fraction: Callable[[int], float]  # share of each particle's pairs in the mini-batch at iteration k
+    w_com: float  # weight of L_com
+    w_ct: float  # weight of L_ct
+    tol: float  # convergence threshold on the relative loss change
+    lr_t: float  # step size on translation
+    lr_r: float  # step size on rotation (times the preconditioner)
+    clearance: float  # m: hands lower than this above the table are lifted ...
+    table_step: float  # m: ... by this much per iteration
+    margin: float  # m: SDF below this counts as collision
+
+    @staticmethod
+    def of(cfg, iterations: int, start: int, batch_fraction: Callable[[int], float]) -> "SGDLoop":
+        """The loop of a planner config (SGD-ICP's, or AS-ICP's refinement)."""
+        return SGDLoop(
+            iterations=iterations,
+            start=start,
+            batch_fraction=batch_fraction,
+            w_com=cfg.w_com,
+            w_ct=cfg.w_ct,
+            tol=cfg.convergence,
+            lr_t=cfg.lr_translation,
+            lr_r=cfg.lr_rotation,
+            clearance=cfg.table_clearance,
+            table_step=cfg.table_step,
+            margin=cfg.collision_margin,
+        )
+
+
+def run_sgd(pb: Problem, theta: Tensor, loop: SGDLoop, history: History | None = None) -> tuple[Tensor, Tensor]:
+    """Iterations ``loop.start .. loop.start + loop.iterations - 1`` of batched SGD-ICP.
+
+    A particle whose relative loss change ρ falls to ``loop.tol`` while free of collisions is
     converged and stops moving; a colliding particle is never converged (lines 22-25).
 
     Besides the final iterate, the last iterate of each particle that the in-loop test found free
@@ -146,16 +166,16 @@ def run_sgd(
     last_free = theta.clone()
     had_free = torch.zeros(J, dtype=torch.bool, device=theta.device)
     prev = None
-    for k in range(k0, k0 + iterations):
-        step = evaluate(pb, theta, batch_fraction_of(k), w_com, w_ct, margin)
+    for k in range(loop.start, loop.start + loop.iterations):
+        step = evaluate(pb, theta, loop.batch_fraction(k), loop.w_com, loop.w_ct, loop.margin)
         last_free = torch.where(step.colliding[:, None], last_free, theta)
         had_free = had_free | ~step.colliding
         if prev is not None:
             rho = (step.loss - prev).abs() / prev.clamp_min(1e-12)
-            converged = converged | ((rho <= tol) & ~step.colliding)
+            converged = converged | ((rho <= loop.tol) & ~step.colliding)
         converged = converged & ~step.colliding
-        theta = sgd_update(pb, theta, step.grad, converged, lr_t, lr_r)
-        theta = lift_off_table(pb, theta, step.min_z, clearance, table_step)
+        theta = sgd_update(pb, theta, step.grad, converged, loop.lr_t, loop.lr_r)
+        theta = lift_off_table(pb, theta, step.min_z, loop.clearance, loop.table_step)
         prev = step.loss
         if history is not None:
             history.loss.append(float(step.loss.mean()))

@@ -8,26 +8,21 @@ qz)``; the JSON layout is documented in ``docs/RESULTS_SCHEMA.md``.
 from __future__ import annotations
 
 import json
-import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from shapegrasp.errors import InputFileError
+from shapegrasp.jsonsafe import finite as _f
+from shapegrasp.jsonsafe import jsonable
+from shapegrasp.planners.stats import PlanStats
 
 __all__ = ["Grasp", "PlanResult", "SCHEMA_VERSION", "PREGRASP_DISTANCE"]
 
 SCHEMA_VERSION = 1
 PREGRASP_DISTANCE = 0.15  # metres back along the approach axis (thesis §4.4.3)
-
-
-def _f(x) -> float | None:
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 @dataclass
@@ -114,7 +109,7 @@ class PlanResult:
         grasps: ranked collision-free grasps, best first (may be empty).
         timing: seconds per stage, e.g. ``{"prepare": .., "optimise": .., "select": .., "total": ..}``.
         config: the planner configuration that produced the result (plain data).
-        stats: counts and diagnostics (particles, converged, collision-free, voxel size, ...).
+        stats: counts and diagnostics (:class:`~shapegrasp.planners.stats.PlanStats`).
         frame: how the planning frame relates to the input cloud (``T_cloud_plan``, table flag).
     """
 
@@ -123,8 +118,25 @@ class PlanResult:
     grasps: list[Grasp]
     timing: dict[str, float] = field(default_factory=dict)
     config: dict[str, Any] = field(default_factory=dict)
-    stats: dict[str, Any] = field(default_factory=dict)
+    stats: PlanStats = field(default_factory=PlanStats)
     frame: dict[str, Any] = field(default_factory=dict)
+
+    @staticmethod
+    def of_planner(method: str, gripper, grasps: list[Grasp], timer, config, stats: PlanStats, planning_input) -> "PlanResult":
+        """The result of a planner run: its grasps, the timer's stages, the config it ran with and
+        the frame of the prepared input (every planner assembles its result here)."""
+        from shapegrasp.planners.config import config_to_dict
+
+        stats.returned = len(grasps)
+        return PlanResult(
+            method=method,
+            gripper=gripper.name,
+            grasps=grasps,
+            timing=timer.timing(),
+            config=config_to_dict(config),
+            stats=stats,
+            frame={"T_cloud_plan": [float(v) for v in planning_input.T_cloud_plan], "has_table": bool(planning_input.has_table)},
+        )
 
     @property
     def best(self) -> Grasp | None:
@@ -141,9 +153,9 @@ class PlanResult:
             "gripper": self.gripper,
             "grasps": [g.to_dict() for g in self.grasps],
             "timing": {k: float(v) for k, v in self.timing.items()},
-            "config": _plain(self.config),
-            "stats": _plain(self.stats),
-            "frame": _plain(self.frame),
+            "config": jsonable(self.config),
+            "stats": jsonable(self.stats.to_dict() if isinstance(self.stats, PlanStats) else self.stats),
+            "frame": jsonable(self.frame),
         }
 
     def save(self, path: str | Path) -> Path:
@@ -162,7 +174,7 @@ class PlanResult:
             grasps=[Grasp.from_dict(g) for g in d.get("grasps", [])],
             timing=dict(d.get("timing", {})),
             config=dict(d.get("config", {})),
-            stats=dict(d.get("stats", {})),
+            stats=PlanStats.from_dict(dict(d.get("stats", {}))),
             frame=dict(d.get("frame", {})),
         )
 
@@ -179,22 +191,3 @@ class PlanResult:
             return PlanResult.from_dict(d)
         except (KeyError, TypeError, ValueError) as e:
             raise InputFileError(f"malformed grasp file {path}: {e}") from None
-
-
-def _plain(x: Any) -> Any:
-    """Make numpy scalars/arrays and dataclasses JSON-serialisable."""
-    if hasattr(x, "__dataclass_fields__"):
-        return _plain(asdict(x))
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.floating,)):
-        return _f(x)
-    if isinstance(x, float):
-        return _f(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    return x

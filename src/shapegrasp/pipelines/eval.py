@@ -10,7 +10,7 @@ The planner is a plain callable ``planner(points, viewpoint, gripper, seed) -> P
 (points ``(N, 3)`` in the harness frame, z up with the table at z = 0; viewpoint ``(3,)`` for a depth view, None for a full cloud), so
 tests can inject a simple deterministic one; :class:`LibraryPlanner` wires the library's planners
 (``shapegrasp.planners.plan`` on ``shapegrasp.io.prepare.prepare(points, table="z0",
-viewpoint=...)``) and :class:`shapegrasp.sim.baseline.TopDownPlanner` is the harness's own heuristic
+viewpoint=...)``) and :class:`shapegrasp.planners.topdown.TopDownPlanner` is the harness's own heuristic
 (method ``sim-topdown``). For worker processes the planner must be picklable (a module-level
 function or a frozen dataclass instance).
 
@@ -20,7 +20,7 @@ Output directory:
 * ``trials.jsonl`` — one JSON line per finished trial, appended and flushed as trials finish. A
   rerun with the same arguments resumes: finished trials are kept and not repeated; a run killed
   mid-write leaves at most a trailing partial line, which is dropped;
-* ``summary.json``, ``summary.md``, ``success_by_object.png`` — see :mod:`shapegrasp.sim.metrics`.
+* ``summary.json``, ``summary.md``, ``success_by_object.png`` — see :mod:`shapegrasp.reports.summary`.
 
 Work runs in parallel over local processes (forkserver/spawn start; each worker builds the scene of
 an object once and reuses it for all that object's trials it gets).
@@ -43,7 +43,7 @@ import numpy as np
 from shapegrasp.data.objects import fit_scale, load_object, object_split, resolve_objects
 from shapegrasp.errors import ConfigError, ShapegraspError
 from shapegrasp.sim.camera import CameraConfig, full_cloud, render_depth
-from shapegrasp.sim.metrics import write_summary
+from shapegrasp.reports.summary import write_summary
 from shapegrasp.sim.scene import Scene, SimConfig
 from shapegrasp.sim.trial import TrialConfig, run_trial
 
@@ -59,7 +59,7 @@ __all__ = [
     "Planner",
 ]
 
-Planner = Callable[[np.ndarray, np.ndarray, Any, int], Any]
+Planner = Callable[[np.ndarray, np.ndarray, Any, int], Any]  # (points, viewpoint, gripper, seed) -> PlanResult | [Grasp]
 RUN_VERSION = 1
 
 
@@ -69,8 +69,8 @@ class EvalConfig:
 
     gripper: str = "franka"  # built-in name or description file
     objects: str = "test"  # split name or comma-separated names/paths
-    method: str = "as-icp"  # planner method name (recorded; "sim-topdown" = harness heuristic)
-    planner_config: str = ""  # JSON object of planner options overriding the method's defaults
+    method: str = "as-icp"  # a registered planner method (shapegrasp.planners.methods())
+    planner: Any = None  # the method's config: an instance of its config class (a mapping or None: built from it)
     view: str = "partial"  # "partial" (ray-cast depth view) | "full" (whole surface)
     trials: int = 10  # trials per group (object × yaw × elevation)
     yaws: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0)  # deg, object orientations about z
@@ -99,35 +99,23 @@ class EvalConfig:
             raise ConfigError("at least one camera elevation is needed for partial views")
         if self.execute_top < 1:
             raise ConfigError(f"execute_top must be >= 1, got {self.execute_top}")
+        from shapegrasp.planners.registry import REGISTRY
+
+        object.__setattr__(self, "planner", REGISTRY.get(self.method).config(self.planner))
 
     @property
     def group_elevations(self) -> tuple[float | None, ...]:
         return tuple(self.elevations) if self.view == "partial" else (None,)
 
     def identity(self) -> dict[str, Any]:
-        """The settings that define the run's results (compared on resume).
-
-        ``planner_options`` are the planner's effective options, defaults included, so that a run
-        is not resumed by a version of the library whose defaults have changed since.
-        """
+        """The settings that define the run's results (compared on resume): every field, the
+        planner's every option included (defaults too), so that a run is not resumed by a version
+        of the library whose defaults have changed since."""
         d = asdict(self)
         d.pop("device")
         d["yaws"] = [float(v) for v in self.yaws]
         d["elevations"] = [float(v) for v in self.elevations]
-        d["planner_options"] = self.planner_options()
         return json.loads(json.dumps(d))
-
-    def planner_options(self) -> dict[str, Any] | None:
-        """Every option of the method's planner (its defaults overridden by ``planner_config``);
-        None for the harness's own heuristic or a method the library does not know."""
-        if self.method == "sim-topdown":
-            return None
-        from shapegrasp.planners.config import config_from_dict, config_to_dict
-
-        try:
-            return config_to_dict(config_from_dict(self.method, json.loads(self.planner_config) if self.planner_config else None))
-        except (ShapegraspError, json.JSONDecodeError):
-            return None  # reported where the method is checked
 
 
 @dataclass(frozen=True)
@@ -171,26 +159,21 @@ def _seed_sequence(config: EvalConfig, spec: TrialSpec) -> np.random.SeedSequenc
 class LibraryPlanner:
     """The library's planners behind the harness planner signature."""
 
-    method: str  # planner method name for shapegrasp.planners.plan
+    method: str  # a registered method for shapegrasp.planners.plan
     device: str = "cpu"  # torch device
-    config: str = ""  # JSON object of planner options (empty: the method's defaults)
+    config: Any = None  # the method's config object (None: its defaults)
 
     def __call__(self, points: np.ndarray, viewpoint: np.ndarray, gripper, seed: int):
         from shapegrasp.io.prepare import prepare
         from shapegrasp.planners import plan
 
         planning_input = prepare(points, table="z0", viewpoint=viewpoint)
-        cfg = json.loads(self.config) if self.config else None
-        return plan(planning_input, gripper, method=self.method, config=cfg, seed=seed, device=self.device)
+        return plan(planning_input, gripper, method=self.method, config=self.config, seed=seed, device=self.device)
 
 
-def make_planner(method: str, device: str = "cpu", config: str = "") -> Planner:
-    """The planner for a method name (``sim-topdown`` is the harness's own heuristic)."""
-    if method == "sim-topdown":
-        from shapegrasp.sim.baseline import TopDownPlanner
-
-        return TopDownPlanner()
-    return LibraryPlanner(method=method, device=device, config=config)
+def make_planner(config: EvalConfig) -> Planner:
+    """The harness planner of an evaluation: its method through :func:`shapegrasp.planners.plan`."""
+    return LibraryPlanner(method=config.method, device=config.device, config=config.planner)
 
 
 def _grasps_of(result) -> list:
@@ -472,7 +455,7 @@ def run_eval(
         save_plans: also write each trial's planner result to ``plans/KEY.json`` (for ``execute``).
 
     Returns:
-        The summary (see :func:`shapegrasp.sim.metrics.summarize`).
+        The summary (see :func:`shapegrasp.reports.summary.summarize`).
     """
     from tqdm import tqdm
 
@@ -488,7 +471,7 @@ def run_eval(
         except ShapegraspError as e:
             skipped[name] = str(e)
     runnable = [o for o in objects if o not in skipped]
-    planner = planner if planner is not None else make_planner(config.method, config.device, config.planner_config)
+    planner = planner if planner is not None else make_planner(config)
     from shapegrasp.grippers import load_gripper
 
     load_gripper(config.gripper)  # fail here, not in every worker, on a bad gripper (and build its cache once)

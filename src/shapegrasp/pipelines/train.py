@@ -19,13 +19,13 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from shapegrasp.energy.checkpoint import save_checkpoint
-from shapegrasp.energy.data import PairConfig, Pairs, View, flange_to_tcp, make_pairs, sample_cloud
+from shapegrasp.pipelines.dataset import PairConfig, Pairs, View, flange_to_tcp, make_pairs, sample_cloud
 from shapegrasp.energy.model import EnergyModel, EnergyModelConfig, pose_features
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.grippers import Gripper
-from shapegrasp.geometry.cloud import farthest_point_indices
+from shapegrasp.grippers.clouds import gripper_clouds
 
-__all__ = ["TrainConfig", "train", "gripper_clouds", "pair_energies"]
+__all__ = ["TrainConfig", "train", "pair_energies"]
 
 
 @dataclass(frozen=True)
@@ -41,18 +41,6 @@ class TrainConfig:
     threads: int | None = None  # torch threads (None: torch's default)
     pairs: PairConfig = field(default_factory=PairConfig)
     model: EnergyModelConfig = field(default_factory=EnergyModelConfig)
-
-
-def gripper_clouds(gripper: Gripper, n: int) -> np.ndarray:
-    """``(P, n, 3)``: each preshape's full surface G, farthest-point subsampled, in its TCP frame."""
-    out = []
-    for p in gripper.preshapes:
-        idx = farthest_point_indices(p.points_G, n)
-        pts = p.points_G[idx]
-        if len(pts) < n:
-            pts = np.resize(pts, (n, 3))
-        out.append(pts - p.tcp)
-    return np.stack(out)
 
 
 def _batch_inputs(views: list[View], view_idx: np.ndarray, n_obj: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -202,7 +190,7 @@ def _validate(model, views, pairs, grip, tcps, cfg: TrainConfig, device) -> dict
 
 
 def plot_history(history: list[dict], path: Path) -> Path:
-    from shapegrasp.viz import plt, save
+    from shapegrasp.reports.plots import plt, save
 
     ep = [h["epoch"] for h in history]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))

@@ -9,9 +9,9 @@ import pytest
 
 from shapegrasp.errors import CloudError, ConfigError
 from shapegrasp.planners.result import PlanResult
-from shapegrasp.sim.baseline import TopDownPlanner
-from shapegrasp.sim.eval import EvalConfig, read_records, run_eval, trial_specs
-from shapegrasp.sim.metrics import group_success, summarize, table_5_1
+from shapegrasp.planners.topdown import TopDownPlanner
+from shapegrasp.pipelines.eval import EvalConfig, read_records, run_eval, trial_specs
+from shapegrasp.reports.summary import group_success, summarize, table_5_1
 from shapegrasp.sim.trial import TrialConfig
 
 FAST = TrialConfig(hold_time=1.0, shake_cycles=1)  # short simulations for the tests
@@ -83,10 +83,10 @@ def test_resume_refuses_a_run_made_with_other_planner_defaults(tmp_path):
     cfg = _cfg(trials=1, yaws=(0.0,), method="as-icp")
     run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
     run = json.loads((tmp_path / "run.json").read_text())
-    assert run["config"]["planner_options"]["occlusion_depth"] == 0.02  # defaults are recorded
-    run["config"]["planner_options"]["occlusion_depth"] = 0.0  # as an older version's default
+    assert run["config"]["planner"]["occlusion_depth"] == 0.02  # defaults are recorded
+    run["config"]["planner"]["occlusion_depth"] = 0.0  # as an older version's default
     (tmp_path / "run.json").write_text(json.dumps(run))
-    with pytest.raises(ConfigError, match="different run.*planner_options"):
+    with pytest.raises(ConfigError, match="different run.*planner"):
         run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
 
 

@@ -16,10 +16,13 @@ import numpy as np
 
 from shapegrasp.errors import CloudError
 from shapegrasp.grippers.gripper import Gripper
-from shapegrasp.planners.result import PREGRASP_DISTANCE, Grasp
+from shapegrasp.geometry import transforms as tf
+from shapegrasp.planners.config import TopDownConfig
+from shapegrasp.planners.result import PREGRASP_DISTANCE, Grasp, PlanResult
+from shapegrasp.planners.stats import PlanStats, StageTimer
 from shapegrasp.sim import poses
 
-__all__ = ["TopDownPlanner", "top_down_grasp"]
+__all__ = ["TopDownPlanner", "top_down_grasp", "plan_topdown"]
 
 
 def top_down_grasp(
@@ -90,3 +93,27 @@ class TopDownPlanner:
 
     def __call__(self, points: np.ndarray, viewpoint: np.ndarray, gripper: Gripper, seed: int) -> list[Grasp]:
         return [top_down_grasp(points, gripper, self.preshape, self.tip_clearance)]
+
+
+def plan_topdown(planning_input, gripper: Gripper, cfg: TopDownConfig, device, seed: int) -> PlanResult:
+    """:func:`top_down_grasp` as a registered method (``sim-topdown``): on the prepared input's
+    points in a z-up frame with the table at z = 0 (the input frame itself for ``table="z0"``)."""
+    timer = StageTimer()
+    pts = planning_input.points_cloud
+    if pts is None:
+        raise CloudError("sim-topdown needs the input points (a PlanningInput made by prepare())")
+    T = np.asarray(planning_input.T_cloud_plan, dtype=np.float64)
+    shift_only = bool(np.allclose(T[3:], [1.0, 0.0, 0.0, 0.0]) and T[2] == 0.0)
+    if not planning_input.has_table:
+        raise CloudError("sim-topdown needs a table (it grasps from above what stands on it)")
+    if shift_only:  # z up, the table at z = 0 already: the harness's own frame
+        g = top_down_grasp(pts, gripper, cfg.preshape, cfg.tip_clearance)
+    else:
+        g = top_down_grasp(tf.inverse_transform_points(T, pts), gripper, cfg.preshape, cfg.tip_clearance)
+        g.pose = tf.compose_poses(T, g.pose)
+        g.pregrasp = tf.compose_poses(T, g.pregrasp)
+        g.tcp = tf.transform_points(T, g.tcp[None])[0]
+    timer.lap("optimise")
+    stats = PlanStats.of_input(planning_input, particles=1, preshapes=1)
+    return PlanResult.of_planner("sim-topdown", gripper, [g], timer, cfg, stats, planning_input)
+

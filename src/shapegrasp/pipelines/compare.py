@@ -1,7 +1,7 @@
 """Method comparison on identical views: the report of thesis §5.4.2 and §5.5.1.
 
-:func:`run_compare` runs every method through :func:`shapegrasp.sim.eval.run_eval` with one
-:class:`~shapegrasp.sim.eval.EvalConfig` that differs only in ``method`` and ``planner_config``.
+:func:`run_compare` runs every method through :func:`shapegrasp.pipelines.eval.run_eval` with one
+:class:`~shapegrasp.pipelines.eval.EvalConfig` that differs only in ``method`` and ``planner``.
 A trial's view (object yaw, settled pose, camera elevation/azimuth/distance jitter, depth noise)
 and its planner seed derive from ``(seed, object, yaw, elevation index, trial index)`` alone, so
 every method is given exactly the same clouds. Each method writes its own resumable run into
@@ -52,14 +52,13 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from shapegrasp.errors import CheckpointError, ConfigError, ShapegraspError
-from shapegrasp.sim.eval import EvalConfig, read_records, run_eval
-from shapegrasp.sim.metrics import group_key, summarize
+from shapegrasp.pipelines.eval import EvalConfig, read_records, run_eval
+from shapegrasp.reports.summary import group_key, summarize
 
 __all__ = [
     "DEFAULT_METHODS",
     "THESIS_SUCCESS",
     "THESIS_TABLE_5_1",
-    "normalize_planner_config",
     "method_config",
     "entry_method",
     "check_method",
@@ -100,26 +99,6 @@ _VIEW_FIELDS = ("elevation", "azimuth", "distance", "settled_pose", "n_points", 
 # configuration and checks
 
 
-def normalize_planner_config(method: str, config: str | Mapping[str, Any] | None) -> str:
-    """The canonical JSON string of a method's planner options ("" for the defaults).
-
-    The form is that of ``shapegrasp eval --planner-config`` (every field, sorted keys), so a
-    run made by ``eval`` with the same options is resumed, not refused.
-    """
-    if config is None or (isinstance(config, str) and not config.strip()):
-        return ""
-    from shapegrasp.planners.config import config_from_dict, config_to_dict
-
-    if isinstance(config, str):
-        try:
-            data = json.loads(config)
-        except json.JSONDecodeError as e:
-            raise ConfigError(f"planner config of {method} is not valid JSON: {e.msg}") from None
-    else:
-        data = dict(config)
-    return json.dumps(config_to_dict(config_from_dict(method, data)), sort_keys=True)
-
-
 def entry_method(entry: str) -> str:
     """The planner method of a ``--methods`` entry: ``METHOD`` or ``METHOD@LABEL``.
 
@@ -133,10 +112,12 @@ def entry_method(entry: str) -> str:
     return method
 
 
-def method_config(base: EvalConfig, method: str, planner_config: str | Mapping[str, Any] | None = None) -> EvalConfig:
-    """``base`` with only the method and its planner options replaced (same views, same seeds)."""
-    pc = normalize_planner_config(method, planner_config) if method != "sim-topdown" else ""
-    return replace(base, method=method, planner_config=pc)
+def method_config(base: EvalConfig, method: str, planner_config: Any = None) -> EvalConfig:
+    """``base`` with only the method and its planner config replaced (same views, same seeds).
+
+    ``planner_config``: an instance of the method's config class, a mapping of options over its
+    defaults, or None for the defaults."""
+    return replace(base, method=method, planner=planner_config)
 
 
 def check_method(config: EvalConfig, out_dir: str | Path | None = None) -> None:
@@ -147,21 +128,14 @@ def check_method(config: EvalConfig, out_dir: str | Path | None = None) -> None:
     """
     m = config.method
     try:
-        if m != "sim-topdown":
-            from shapegrasp.planners import methods
-            from shapegrasp.planners.config import config_from_dict
+        cfg = config.planner
+        if hasattr(cfg, "model"):  # the learned methods: is there a model to load?
+            import torch
 
-            known = methods()
-            if m not in known:
-                raise ConfigError(f"unknown method; choose from {', '.join(known + ('sim-topdown',))}")
-            cfg = config_from_dict(m, json.loads(config.planner_config) if config.planner_config else None)
-            if hasattr(cfg, "model"):  # the learned methods: is there a model to load?
-                import torch
+            from shapegrasp.energy.field import load_energy_model
+            from shapegrasp.grippers import load_gripper
 
-                from shapegrasp.grippers import load_gripper
-                from shapegrasp.planners.hybrid import load_energy_model
-
-                load_energy_model(cfg.model, load_gripper(config.gripper).name, torch.device(config.device))
+            load_energy_model(cfg.model, load_gripper(config.gripper).name, torch.device(config.device))
         if out_dir is not None:
             _check_existing_run(config, Path(out_dir))
     except ShapegraspError as e:
@@ -197,7 +171,7 @@ def run_compare(
     base: EvalConfig,
     methods: Sequence[str],
     out_dir: str | Path,
-    planner_configs: Mapping[str, str | Mapping[str, Any] | None] | None = None,
+    planner_configs: Mapping[str, Any] | None = None,
     workers: int | None = None,
     progress: bool = True,
     skip_unavailable: bool = False,
@@ -209,11 +183,11 @@ def run_compare(
     """Run (or resume) every method on identical views and write the comparison into ``out_dir``.
 
     Args:
-        base: the shared settings; its ``method`` and ``planner_config`` are ignored.
+        base: the shared settings; its ``method`` and ``planner`` are ignored.
         methods: method names, each run into ``out_dir/<method>/``; ``METHOD@LABEL`` runs a method
             again under a label (see :func:`entry_method`).
-        planner_configs: per method, planner options (a mapping, or a JSON string) overriding its
-            defaults; methods without an entry use their defaults.
+        planner_configs: per method, its config (an instance of its config class, or a mapping of
+            options over its defaults); methods without an entry use their defaults.
         workers: processes per run (None: all cores).
         progress: tqdm bars on stderr (one over methods, one over a method's trials).
         skip_unavailable: report methods that cannot run as not run instead of raising.
@@ -377,6 +351,31 @@ def view_mismatches(runs: Mapping[str, Mapping[str, Any]]) -> list[str]:
     return sorted(k for k, per in by_key.items() if len(set(per.values())) > 1)
 
 
+def _overrides(method: str | None, options: dict | None) -> dict | None:
+    """The options of a run that differ from its method's defaults (None: all defaults)."""
+    if not method or not options:
+        return None
+    from shapegrasp.planners.config import config_to_dict
+    from shapegrasp.planners.registry import REGISTRY
+
+    if method not in REGISTRY:
+        return None
+
+    def diff(a: dict, b: dict) -> dict:
+        out = {}
+        for k, v in a.items():
+            if isinstance(v, dict) and isinstance(b.get(k), dict):
+                d = diff(v, b[k])
+                if d:
+                    out[k] = d
+            elif b.get(k) != v:
+                out[k] = v
+        return out
+
+    d = diff(options, config_to_dict(REGISTRY.get(method).config()))
+    return d or None
+
+
 def method_report(run: Mapping[str, Any], tcp: Mapping[str, np.ndarray] | None, length: float, expected: int | None) -> dict[str, Any]:
     """One method's entry of ``comparison.json``."""
     s = run["summary"]
@@ -384,13 +383,15 @@ def method_report(run: Mapping[str, Any], tcp: Mapping[str, np.ndarray] | None, 
     rates = {k: v["success_rate"] for k, v in s["per_object"].items()}
     lo = min(rates, key=lambda k: (rates[k], k)) if rates else None
     hi = max(rates, key=lambda k: (rates[k], k)) if rates else None
-    pc = (run.get("run") or {}).get("config", {}).get("planner_config") or ""
+    rc = (run.get("run") or {}).get("config", {})
+    planner = rc.get("planner")
     p = s["planning_time_s"]
     div = group_diversity(records, tcp, length)
     planner_errors = [r for r in records if r.get("failure") == "planner error"]
     return {
         "dir": run["dir"],
-        "planner_config": json.loads(pc) if pc else None,
+        "planner": planner,
+        "planner_overrides": _overrides(rc.get("method"), planner),
         "trials": s["trials"],
         "expected_trials": expected,
         "complete": expected is None or s["trials"] == expected,
@@ -438,7 +439,7 @@ def build_comparison(
     n_groups_per_object = len(base.yaws) * len(base.group_elevations)
     expected = n_objects * n_groups_per_object * base.trials if isinstance(n_objects, int) else None
     ident = base.identity()
-    for k in ("method", "planner_config", "planner_options"):
+    for k in ("method", "planner"):
         ident.pop(k, None)
     mismatched = view_mismatches(runs)
     order = [m for m in (order or list(runs)) if m in runs or m in (not_run or {})]

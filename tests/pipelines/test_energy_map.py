@@ -6,7 +6,7 @@ import torch
 from shapegrasp.cli.main import main
 from shapegrasp.data.bundled import bundled_cloud
 from shapegrasp.energy.checkpoint import save_checkpoint
-from shapegrasp.energy.energy_map import energy_slice
+from shapegrasp.pipelines.energy_map import energy_slice
 from shapegrasp.energy.model import EnergyModel, EnergyModelConfig
 from shapegrasp.io.prepare import prepare
 

@@ -15,14 +15,14 @@ from shapegrasp.cli.main import main
 from shapegrasp.energy.checkpoint import save_checkpoint
 from shapegrasp.energy.model import EnergyModel, EnergyModelConfig
 from shapegrasp.errors import CheckpointError, ConfigError
-from shapegrasp.sim.compare import (
+from shapegrasp.pipelines.compare import (
     _density,
     group_diversity,
     pose_diversity,
     run_compare,
     view_mismatches,
 )
-from shapegrasp.sim.eval import EvalConfig, read_records
+from shapegrasp.pipelines.eval import EvalConfig, read_records
 
 METHODS = ["random", "antipodal", "sgd-icp", "hybrid"]
 SMALL_INIT = {"per_preshape": 8, "top_down": 2}
@@ -107,8 +107,8 @@ def test_report_files_are_complete(compared):
         assert d["groups"] == (1 if executed == 2 else 0)
         if d["groups"]:
             assert d["translation_m"]["median"] >= 0 and 0 <= d["rotation"]["median"] <= 1
-    assert doc["results"]["hybrid"]["planner_config"]["iterations"] == 5
-    assert doc["results"]["antipodal"]["planner_config"] is None
+    assert doc["results"]["hybrid"]["planner_overrides"]["iterations"] == 5 and doc["results"]["hybrid"]["planner"]["lr"] == 0.01
+    assert doc["results"]["antipodal"]["planner_overrides"] is None and doc["results"]["antipodal"]["planner"]["surface_points"] == 60
     md = (out / "comparison.md").read_text()
     for m in METHODS:
         assert f"| {m} |" in md
@@ -160,7 +160,7 @@ def test_a_labelled_entry_runs_a_method_again_with_its_own_options(compared, tmp
         EvalConfig(**BASE), runs, tmp_path, planner_configs={"random": {"samples": 100}, "random@few": {"samples": 20}}, workers=1, progress=False
     )
     assert c["methods"] == runs and c["identical_views"]["ok"]
-    assert c["results"]["random@few"]["planner_config"]["samples"] == 20
+    assert c["results"]["random@few"]["planner_overrides"]["samples"] == 20
     assert json.loads((tmp_path / "random@few" / "summary.json").read_text())["meta"]["method"] == "random"
     assert len(read_records(tmp_path / "random@few" / "trials.jsonl")) == 2
     # the unlabelled run is the one of the main comparison: same options, same views, same outcomes

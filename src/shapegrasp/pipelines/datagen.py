@@ -27,7 +27,7 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
-from shapegrasp.energy.data import DATASET_FORMAT
+from shapegrasp.pipelines.dataset import DATASET_FORMAT
 from shapegrasp.errors import ConfigError, InputFileError, ShapegraspError
 
 __all__ = ["DatagenConfig", "ViewTask", "view_tasks", "run_view", "generate", "completed_views"]
@@ -86,7 +86,7 @@ def run_view(cfg: DatagenConfig, task: ViewTask) -> dict[str, Any]:
     from shapegrasp.io.prepare import prepare
     from shapegrasp.planners import plan
     from shapegrasp.sim.camera import CameraConfig, render_depth
-    from shapegrasp.sim.eval import prepare_object
+    from shapegrasp.pipelines.eval import prepare_object
     from shapegrasp.sim.scene import Scene
     from shapegrasp.sim.trial import run_trial
 

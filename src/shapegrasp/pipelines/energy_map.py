@@ -32,7 +32,7 @@ def energy_slice(
     """Energies of top-down TCP poses on an x-y grid (planning frame) at ``height``."""
     from shapegrasp.grippers import Gripper, load_gripper
     from shapegrasp.planners.config import InitConfig
-    from shapegrasp.planners.hybrid import EnergyField, load_energy_model
+    from shapegrasp.energy.field import EnergyField, load_energy_model
     from shapegrasp.planners.problem import build_problem
     from shapegrasp.planners.select import grasp_free
 
@@ -40,7 +40,7 @@ def energy_slice(
     device = torch.device(device)
     net, _, _ = load_energy_model(model, g.name, device)
     pb = build_problem(inp, g, InitConfig(per_preshape=1, top_down=0), 256, device, 0)
-    ef = EnergyField(net, pb, 0)
+    ef = EnergyField(net, pb.object_points, pb.com, pb.gripper, 0)
     com = np.asarray(inp.com)
     z = float(com[2] if height is None else height)
     xs = com[0] + np.linspace(-extent, extent, resolution)
@@ -67,7 +67,7 @@ def energy_slice(
 
 
 def draw_energy_map(inp, grid: dict, path: str | Path, title: str = "") -> Path:
-    from shapegrasp.viz import plt, save
+    from shapegrasp.reports.plots import plt, save
 
     fig, ax = plt.subplots(figsize=(6.4, 5.4))
     ext = [grid["x"][0], grid["x"][-1], grid["y"][0], grid["y"][-1]]

@@ -11,8 +11,8 @@ import h5py
 import numpy as np
 import pytest
 
-from shapegrasp.energy.data import load_views
-from shapegrasp.energy.datagen import DatagenConfig, generate
+from shapegrasp.pipelines.dataset import load_views
+from shapegrasp.pipelines.datagen import DatagenConfig, generate
 
 # one object, two yaws, one elevation, few grasps and particles: seconds per view
 CFG = DatagenConfig(
@@ -86,7 +86,7 @@ def test_a_small_job_through_a_real_local_ray_head(tmp_path):
     try:
         out = tmp_path / "ray.h5"
         code = (
-            "from shapegrasp.energy.datagen import DatagenConfig, generate\n"
+            "from shapegrasp.pipelines.datagen import DatagenConfig, generate\n"
             f"cfg = DatagenConfig(yaws=(0.0,), elevations=(35.0,), grasps_per_view=2, planner_config={CFG.planner_config!r})\n"
             f"s = generate(cfg, ['cube'], {str(out)!r}, ray_address='127.0.0.1:{port}', progress=False)\n"
             "print(s['views'], s['grasps'])\n"

@@ -1,6 +1,6 @@
 """Evaluation statistics (thesis §5.5.1, Table 5.1) over trial records.
 
-A trial record is one line of ``trials.jsonl`` (see :mod:`shapegrasp.sim.eval`). The statistics:
+A trial record is one line of ``trials.jsonl`` (see :mod:`shapegrasp.pipelines.eval`). The statistics:
 
 * overall and per-object success rates (top-1: each trial executes the best-ranked grasp);
 * Table 5.1: per-group success rate, with group = object × orientation (× camera elevation when

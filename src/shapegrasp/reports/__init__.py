@@ -1,0 +1,1 @@
+"""What a run reports: typed summaries of trial records, the markdown writers and the figures."""
