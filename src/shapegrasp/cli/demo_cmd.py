@@ -7,13 +7,13 @@ MuJoCo harness on the same object, and writes a report (Markdown + JSON) with pi
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
 from shapegrasp.cli.common import add_device, resolve_device
+from shapegrasp.jsonsafe import dumps
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -64,7 +64,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         verdict = "held after the shake" if tr.success else f"failed: {tr.failure} ({tr.detail})"
         print(f"  grasp {rank + 1} ({g.preshape}): {verdict}")
     sim_s = time.perf_counter() - t0
-    _draw_outcomes(trials, out / "outcomes.png")
+    viz.draw_outcomes(trials, out / "outcomes.png")
     report = {
         "object": meta["object"],
         "object_scale": scale,
@@ -79,27 +79,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
         "simulation_wall_seconds": sim_s,
         "trials": trials,
     }
-    (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
+    (out / "report.json").write_text(dumps(report, indent=2))
     (out / "report.md").write_text(_markdown(report))
     print(f"{report['succeeded']}/{report['executed']} executed grasps held; report: {out / 'report.md'} (pictures grasps.png, outcomes.png)")
     return 0
-
-
-def _draw_outcomes(trials: list[dict], path: Path) -> None:
-    from shapegrasp.reports.plots import plt, save
-
-    fig, ax = plt.subplots(figsize=(7, 3.2))
-    phases = ["lifted", "held", "survived_shake"]
-    for i, t in enumerate(trials):
-        for j, k in enumerate(phases):
-            ax.scatter(j, i, s=300, marker="s", c="tab:green" if t[k] else "tab:red")
-        ax.text(len(phases) - 0.4, i, t["failure"] or "success", va="center", fontsize=8)
-    ax.set_xticks(range(len(phases)), ["lifted 20 cm", "held 5 s", "survived shake"])
-    ax.set_yticks(range(len(trials)), [f"#{t['rank']} {t['preshape']}" for t in trials])
-    ax.set_xlim(-0.5, len(phases) + 1.5)
-    ax.invert_yaxis()
-    ax.set_title("executed grasps, best ranked first (green: passed)", fontsize=10)
-    save(fig, path)
 
 
 def _markdown(r: dict) -> str:

@@ -123,7 +123,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_energy_map(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from shapegrasp.pipelines.energy_map import draw_energy_map, energy_slice
+    from shapegrasp.pipelines.energy_map import energy_slice
+    from shapegrasp.reports.plots import draw_energy_map
     from shapegrasp.io.prepare import prepare
 
     if args.object:

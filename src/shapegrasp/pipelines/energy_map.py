@@ -8,14 +8,13 @@ fixed height: the energy of each, drawn over the object's top view. Blue is low 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from shapegrasp.geometry.sampling import look_at_rotation
 
-__all__ = ["energy_slice", "draw_energy_map"]
+__all__ = ["energy_slice"]
 
 
 def energy_slice(
@@ -64,31 +63,3 @@ def energy_slice(
         "yaw_deg": float(yaw_deg),
         "preshape": g.preshapes[int(preshape)].name,
     }
-
-
-def draw_energy_map(inp, grid: dict, path: str | Path, title: str = "") -> Path:
-    from shapegrasp.reports.plots import plt, save
-
-    fig, ax = plt.subplots(figsize=(6.4, 5.4))
-    ext = [grid["x"][0], grid["x"][-1], grid["y"][0], grid["y"][-1]]
-    im = ax.imshow(grid["energy"], origin="lower", extent=ext, cmap="coolwarm", aspect="equal")
-    blocked = np.ma.masked_where(grid["free"], np.ones_like(grid["energy"]))
-    ax.contourf(grid["x"], grid["y"], blocked, levels=[0.5, 1.5], colors="none", hatches=["////"])
-    R = np.asarray(inp.object_points)
-    ax.scatter(R[:, 0], R[:, 1], s=2, c="k", alpha=0.5, label="object points (top view)")
-    ax.scatter([inp.com[0]], [inp.com[1]], marker="+", s=120, c="k", label="CoM estimate")
-    fig.colorbar(im, ax=ax, label="energy (low = favourable)")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(
-        title or "energy of top-down grasps",
-        fontsize=10,
-    )
-    ax.text(
-        0.01, 0.01,
-        f"TCP at z = {grid['height']:.3f} m, yaw {grid['yaw_deg']:.0f} deg, preshape {grid['preshape']}; hatched: in collision",
-        transform=ax.transAxes, fontsize=7, va="bottom",
-    )  # fmt: skip
-    ax.legend(loc="upper right", fontsize=7)
-    return save(fig, path)
-

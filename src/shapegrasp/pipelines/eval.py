@@ -29,7 +29,6 @@ an object once and reuses it for all that object's trials it gets).
 from __future__ import annotations
 
 import json
-import math
 import multiprocessing as mp
 import os
 import time
@@ -42,6 +41,7 @@ import numpy as np
 
 from shapegrasp.data.objects import fit_scale, load_object, object_split, resolve_objects
 from shapegrasp.errors import ConfigError, ShapegraspError
+from shapegrasp.jsonsafe import dumps, finite
 from shapegrasp.sim.camera import CameraConfig, full_cloud, render_depth
 from shapegrasp.reports.summary import write_summary
 from shapegrasp.sim.scene import Scene, SimConfig
@@ -290,11 +290,11 @@ class _Worker:
             "pose": [float(v) for v in g.pose],
             "preshape": g.preshape,
             "joints": {k: float(v) for k, v in g.joints.items()},
-            "score": _finite(getattr(g, "score", None)),
-            "matching_error": _finite(getattr(g, "matching_error", None)),
-            "com_distance": _finite(getattr(g, "com_distance", None)),
-            "clearance": _finite(getattr(g, "clearance", None)),
-            "quality": {k: _finite(v) for k, v in (getattr(g, "quality", None) or {}).items()},
+            "score": finite(getattr(g, "score", None)),
+            "matching_error": finite(getattr(g, "matching_error", None)),
+            "com_distance": finite(getattr(g, "com_distance", None)),
+            "clearance": finite(getattr(g, "clearance", None)),
+            "quality": {k: finite(v) for k, v in (getattr(g, "quality", None) or {}).items()},
         }
         tr = run_trial(scene, np.asarray(g.pose, dtype=np.float64), dict(g.joints), spec.yaw, cfg.trial)
         rec.update(success=tr.success, lifted=tr.lifted, held=tr.held, survived_shake=tr.survived_shake, failure=tr.failure, detail=tr.detail)
@@ -309,12 +309,12 @@ class _Worker:
                         "rank": k,
                         "success": tk.success,
                         "failure": tk.failure,
-                        "score": _finite(getattr(gk, "score", None)),
-                        "matching_error": _finite(getattr(gk, "matching_error", None)),
-                        "com_distance": _finite(getattr(gk, "com_distance", None)),
-                        "clearance": _finite(getattr(gk, "clearance", None)),
+                        "score": finite(getattr(gk, "score", None)),
+                        "matching_error": finite(getattr(gk, "matching_error", None)),
+                        "com_distance": finite(getattr(gk, "com_distance", None)),
+                        "clearance": finite(getattr(gk, "clearance", None)),
                         "preshape": gk.preshape,
-                        "quality": {q: _finite(v) for q, v in (getattr(gk, "quality", None) or {}).items()},
+                        "quality": {q: finite(v) for q, v in (getattr(gk, "quality", None) or {}).items()},
                     }
                 )
             rec["top_k"] = top
@@ -330,13 +330,6 @@ class _Worker:
         frame["harness"] = {"object": spec.object, "yaw": spec.yaw, "scale": info["scale"], "gripper": self.config.gripper}
         result = replace(result, frame=frame)
         result.save(self.save_plans / f"{_safe(spec.key)}.json")
-
-
-def _finite(x) -> float | None:
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 def _safe(key: str) -> str:
@@ -510,7 +503,7 @@ def run_eval(
         with open(trials_path, "a", encoding="utf-8") as f:
 
             def emit(rec: dict[str, Any]) -> None:
-                f.write(json.dumps(rec, default=_json_default) + "\n")
+                f.write(dumps(rec) + "\n")
                 f.flush()
                 records.append(rec)
                 bar.update(1)
@@ -538,15 +531,3 @@ def run_eval(
         raise
     bar.close()
     return write_summary(records, out, meta)
-
-
-def _json_default(x):
-    if isinstance(x, (np.floating,)):
-        return float(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.bool_,)):
-        return bool(x)
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")

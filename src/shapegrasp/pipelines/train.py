@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import csv
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +24,7 @@ from shapegrasp.energy.model import EnergyModel, EnergyModelConfig, pose_feature
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.grippers import Gripper
 from shapegrasp.grippers.clouds import gripper_clouds
+from shapegrasp.jsonsafe import jsonable
 
 __all__ = ["TrainConfig", "train", "pair_energies"]
 
@@ -161,7 +162,7 @@ def train(
     model.eval()
     extra = {
         "training": {
-            "config": _plain(asdict(cfg)),
+            "config": jsonable(cfg),
             "history": history,
             "train_groups": len(train_views),
             "val_groups": len(val_views),
@@ -169,7 +170,9 @@ def train(
         }
     }
     save_checkpoint(model, out, gripper.name, extra)
-    plot_history(history, out / "training.png")
+    from shapegrasp.reports.plots import plot_training
+
+    plot_training(history, out / "training.png")
     return model, history
 
 
@@ -187,35 +190,3 @@ def _validate(model, views, pairs, grip, tcps, cfg: TrainConfig, device) -> dict
         gap += float((e_neg - e_pos).sum())
         n += len(sel)
     return {"val_loss": tot / n, "val_gap": gap / n}
-
-
-def plot_history(history: list[dict], path: Path) -> Path:
-    from shapegrasp.reports.plots import plt, save
-
-    ep = [h["epoch"] for h in history]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
-    a.plot(ep, [h["train_loss"] for h in history], "o-", label="train")
-    a.plot(ep, [h["val_loss"] for h in history], "s-", label="validation")
-    a.axhline(np.log(2), color="0.6", ls="--", lw=0.8, label="chance (log 2)")
-    a.set_xlabel("epoch")
-    a.set_ylabel("softplus(E+ - E-)")
-    a.legend()
-    a.set_title("contrastive loss")
-    b.plot(ep, [h["train_gap"] for h in history], "o-", label="train")
-    b.plot(ep, [h["val_gap"] for h in history], "s-", label="validation")
-    b.axhline(0, color="0.6", ls="--", lw=0.8)
-    b.set_xlabel("epoch")
-    b.set_ylabel("mean E- - E+")
-    b.legend()
-    b.set_title("energy gap (higher is better)")
-    for ax in (a, b):
-        ax.grid(True, lw=0.3)
-    return save(fig, path)
-
-
-def _plain(x):
-    if isinstance(x, dict):
-        return {k: _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    return x

@@ -5,15 +5,14 @@ Nothing here needs a display or OpenGL.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
+from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 
 __all__ = [
+    "pyplot",
     "VIEWS",
     "draw_gripper",
     "draw_cloud",
@@ -24,6 +23,21 @@ __all__ = [
     "scatter_views",
     "save",
 ]
+
+def pyplot():
+    """matplotlib's pyplot on the Agg backend, chosen here, where figures are drawn (no display is
+    needed; importing this module does not touch matplotlib)."""
+    import matplotlib
+
+    if matplotlib.get_backend().lower() != "agg":
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+_pyplot = pyplot
+
 
 # (title, horizontal axis, vertical axis) for three orthographic views
 VIEWS = (("front (x-z)", 0, 2), ("side (y-z)", 1, 2), ("top (x-y)", 0, 1))
@@ -47,6 +61,7 @@ def _finish(axes, title_prefix: str = "") -> None:
 
 
 def save(fig, path: str | Path) -> Path:
+    plt = pyplot()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110, bbox_inches="tight")
@@ -56,6 +71,7 @@ def save(fig, path: str | Path) -> Path:
 
 def draw_gripper(gripper, path: str | Path) -> Path:
     """Each preshape's full surface G (grey), inner surface S (red, normals as ticks) and TCP."""
+    plt = pyplot()
     P = len(gripper.preshapes)
     fig, axes = plt.subplots(P, 3, figsize=(11, 3.2 * P), squeeze=False)
     for row, p in zip(axes, gripper.preshapes):
@@ -80,6 +96,7 @@ def draw_gripper(gripper, path: str | Path) -> Path:
 
 def draw_cloud(points: np.ndarray, path: str | Path, table: np.ndarray | None = None, title: str = "") -> Path:
     """A cloud from three views; table points (if split) in a lighter colour."""
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
     if table is not None and len(table):
         scatter_views(axes, table, s=1, c="0.75", label="table")
@@ -211,6 +228,7 @@ def draw_grasps(
     Returns:
         ``path`` as a :class:`~pathlib.Path`.
     """
+    plt = pyplot()
     if hasattr(grasps, "grasps"):  # a PlanResult
         if not title:
             n = len(grasps.grasps)
@@ -365,6 +383,7 @@ def draw_frames(gripper, path: str | Path, preshape: int | str = 0, axis_length:
     Returns:
         ``path`` as a :class:`~pathlib.Path`.
     """
+    plt = pyplot()
     if isinstance(preshape, str):
         matches = [p for p in gripper.preshapes if p.name == preshape]
         if not matches:
@@ -481,6 +500,7 @@ def draw_contact_sheet(rows: list[tuple[str, list[tuple[str, object]]]], path: s
     The panels of a row share one scale (the row's largest object fills its panel), and each
     carries a ``ruler`` (m) bar, so sizes compare within a category and across the sheet.
     """
+    plt = pyplot()
     cols = max(len(items) for _, items in rows)
     fig = plt.figure(figsize=(2.3 * cols, 2.2 * len(rows)))
     for r, (title, items) in enumerate(rows):
@@ -509,3 +529,257 @@ def draw_contact_sheet(rows: list[tuple[str, list[tuple[str, object]]]], path: s
     fig.savefig(path, dpi=80)
     plt.close(fig)
     return path
+
+
+# ---------------------------------------------------------------------------------------------
+# run reports: an evaluation's success per object, a comparison's figures (thesis Figures 5.5, 5.6, 5.9)
+
+
+def plot_object_success(summary: dict[str, Any], path: str | Path) -> Path:
+    """Bar chart of per-object success rates (sorted), as PNG."""
+    plt = _pyplot()
+    items = sorted(summary["per_object"].items(), key=lambda kv: (-kv[1]["success_rate"], kv[0]))
+    names = [k for k, _ in items]
+    rates = [v["success_rate"] for _, v in items]
+    width = min(40.0, max(6.0, 0.18 * len(names) + 2))
+    fig, ax = plt.subplots(figsize=(width, 4.0))
+    ax.bar(range(len(names)), rates, color="tab:blue")
+    ax.axhline(summary["success_rate"], color="tab:red", lw=1, ls="--", label=f"overall {summary['success_rate']:.2f}")
+    ax.set_xticks(range(len(names)))
+    ax.set_xticklabels([n.replace("random_urdfs/", "r") for n in names], rotation=90, fontsize=7)
+    ax.set_ylim(0, 1.02)
+    ax.set_ylabel("success rate")
+    m = summary.get("meta", {})
+    ax.set_title(f"top-1 success per object: {m.get('method', '')} / {m.get('gripper', '')} / {m.get('view', '')}")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+
+_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
+
+
+def plot_success(c: dict[str, Any], path: str | Path, reference: bool = False) -> Path:
+    """Figure 5.9: top-1 success per method; error bars span the worst to the best object."""
+    plt = _pyplot()
+    ms = c["methods"]
+    rates = [c["results"][m]["success_rate"] for m in ms]
+    lo = [c["results"][m]["per_object"]["min"] for m in ms]
+    hi = [c["results"][m]["per_object"]["max"] for m in ms]
+    names = list(ms)
+    colours = [_COLOURS[i % len(_COLOURS)] for i in range(len(ms))]
+    if reference:
+        from shapegrasp.reports.comparison import THESIS_SUCCESS
+
+        for k, v in THESIS_SUCCESS.items():
+            names.append(f"thesis:\n{k}")
+            rates.append(v)
+            lo.append(None)
+            hi.append(None)
+            colours.append("0.75")
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(names) + 1.5), 4.0))
+    ax.bar(x, rates, color=colours, edgecolor="k", linewidth=0.5)
+    for i, (r, a, b) in enumerate(zip(rates, lo, hi)):
+        if a is not None and b is not None:
+            ax.errorbar(i, r, yerr=[[max(0.0, r - a)], [max(0.0, b - r)]], color="k", capsize=4, lw=1)
+        ax.text(i, 0.02, f"{r * 100:.1f}%", ha="center", va="bottom", fontsize=8)
+    ax.set_xticks(x)
+    ax.set_xticklabels(names, fontsize=8)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("top-1 success rate")
+    st = c["settings"]
+    ax.set_title(f"success over {st['n_objects']} objects ({st['gripper']}, {st['view']} views); bars: worst-best object", fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _density(rates: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Gaussian KDE (Scott's bandwidth); a fixed 0.05 bandwidth where it is degenerate."""
+    from scipy.stats import gaussian_kde
+
+    if len(rates) >= 2 and np.ptp(rates) > 1e-12:
+        try:
+            return gaussian_kde(rates)(grid)
+        except (np.linalg.LinAlgError, ValueError):
+            pass
+    # one group, or every group at the same rate (e.g. all 0 or all 1): a singular covariance
+    bw = 0.05
+    z = (grid[:, None] - rates[None, :]) / bw
+    return np.exp(-0.5 * z**2).mean(axis=1) / (bw * math.sqrt(2 * math.pi))
+
+
+def plot_kde(c: dict[str, Any], path: str | Path) -> Path:
+    """Figure 5.5: kernel density of the per-group success rates of each method."""
+    plt = _pyplot()
+    grid = np.linspace(-0.15, 1.15, 261)
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    for i, m in enumerate(c["methods"]):
+        rates = np.array(list(c["results"][m]["group_success"].values()), dtype=np.float64)
+        if len(rates) == 0:
+            continue
+        ax.plot(grid, _density(rates, grid), color=_COLOURS[i % len(_COLOURS)], lw=1.5, label=f"{m} (mean {rates.mean():.2f}, {len(rates)} groups)")
+    for v in (0.0, 1.0):
+        ax.axvline(v, color="0.8", lw=0.8, zorder=0)
+    ax.set_xlim(grid[0], grid[-1])
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("success rate per group (object × yaw × elevation)")
+    ax.set_ylabel("density")
+    ax.set_title("KDE of per-group success rates", fontsize=10)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_diversity(c: dict[str, Any], path: str | Path) -> Path:
+    """Figure 5.6: per group, translation (x, up to the 98th percentile) vs rotation diversity."""
+    plt = _pyplot()
+    ms = c["methods"]
+    cols = min(3, max(1, len(ms)))
+    rows = math.ceil(len(ms) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.2 * rows), squeeze=False, sharex=True, sharey=True)
+    all_t = [v["attempted"][0] for m in ms for v in c["results"][m]["diversity"]["groups"].values() if v.get("attempted")]
+    xmax = float(np.percentile(all_t, 98)) * 100 * 1.05 if all_t else 1.0
+    for i, m in enumerate(ms):
+        ax = axes[i // cols][i % cols]
+        groups = c["results"][m]["diversity"]["groups"].values()
+        for which, colour in (("attempted", "tab:blue"), ("successful", "tab:red")):
+            pts = np.array([v[which][:2] for v in groups if v.get(which)], dtype=np.float64).reshape(-1, 2)
+            ax.scatter(pts[:, 0] * 100, pts[:, 1], s=10, alpha=0.6, color=colour, label=f"{which} ({len(pts)})")
+        ax.set_title(m, fontsize=9)
+        ax.set_xlim(0, max(xmax, 1e-3))
+        ax.legend(fontsize=7, loc="upper right")
+        if i % cols == 0:
+            ax.set_ylabel("rotation diversity")
+        if i + cols >= len(ms):  # no panel below this one
+            ax.tick_params(labelbottom=True)
+            ax.set_xlabel("translation diversity (cm)")
+    for j in range(len(ms), rows * cols):
+        axes[j // cols][j % cols].axis("off")
+    axes[0][0].set_ylim(bottom=0)
+    fig.suptitle(
+        f"grasp diversity per group (ℓ = {c['diversity_definition']['length_m'] * 100:g} cm; x up to the 98th percentile)", fontsize=10
+    )
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_timing(c: dict[str, Any], path: str | Path) -> Path:
+    """Planning time per method: a box plot per trial (log scale when the spread exceeds 20×) and
+    the mean time per planner stage, stacked (Table 5.2's breakdown)."""
+    plt = _pyplot()
+    ms = c["methods"]
+    data = [c["results"][m]["plan_times_s"] or [float("nan")] for m in ms]
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(max(8.0, 2.0 * len(ms) + 3.0), 3.8))
+    ax.boxplot(data, showfliers=True)
+    ax.set_xticks(range(1, len(ms) + 1))
+    ax.set_xticklabels(ms, fontsize=8)
+    flat = np.array([v for d in data for v in d if math.isfinite(v) and v > 0])
+    if len(flat) and flat.max() / flat.min() > 20:
+        ax.set_yscale("log")
+    ax.set_ylabel("planning time (s)")
+    ax.set_title(f"planning time per trial (device {c['settings']['device']})", fontsize=10)
+    stages = sorted({k for m in ms for k in c["results"][m]["planning_stages_mean_s"] if k != "total"})
+    bottom = np.zeros(len(ms))
+    for j, st in enumerate(stages):
+        v = np.array([c["results"][m]["planning_stages_mean_s"].get(st, 0.0) for m in ms])
+        bx.bar(range(len(ms)), v, bottom=bottom, color=f"C{j % 10}", label=st)
+        bottom += v
+    bx.set_xticks(range(len(ms)))
+    bx.set_xticklabels(ms, fontsize=8)
+    bx.set_ylabel("mean time (s)")
+    bx.set_title("mean time per planner stage", fontsize=10)
+    if stages:
+        bx.legend(fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# the energy model, the demo
+
+
+def draw_energy_map(inp, grid: dict, path: str | Path, title: str = "") -> Path:
+    plt = pyplot()
+
+    fig, ax = plt.subplots(figsize=(6.4, 5.4))
+    ext = [grid["x"][0], grid["x"][-1], grid["y"][0], grid["y"][-1]]
+    im = ax.imshow(grid["energy"], origin="lower", extent=ext, cmap="coolwarm", aspect="equal")
+    blocked = np.ma.masked_where(grid["free"], np.ones_like(grid["energy"]))
+    ax.contourf(grid["x"], grid["y"], blocked, levels=[0.5, 1.5], colors="none", hatches=["////"])
+    R = np.asarray(inp.object_points)
+    ax.scatter(R[:, 0], R[:, 1], s=2, c="k", alpha=0.5, label="object points (top view)")
+    ax.scatter([inp.com[0]], [inp.com[1]], marker="+", s=120, c="k", label="CoM estimate")
+    fig.colorbar(im, ax=ax, label="energy (low = favourable)")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(
+        title or "energy of top-down grasps",
+        fontsize=10,
+    )
+    ax.text(
+        0.01, 0.01,
+        f"TCP at z = {grid['height']:.3f} m, yaw {grid['yaw_deg']:.0f} deg, preshape {grid['preshape']}; hatched: in collision",
+        transform=ax.transAxes, fontsize=7, va="bottom",
+    )  # fmt: skip
+    ax.legend(loc="upper right", fontsize=7)
+    return save(fig, path)
+
+
+def plot_training(history: list[dict], path: Path) -> Path:
+    """The training curve: contrastive loss and energy gap per epoch, train and validation."""
+    plt = pyplot()
+
+    ep = [h["epoch"] for h in history]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
+    a.plot(ep, [h["train_loss"] for h in history], "o-", label="train")
+    a.plot(ep, [h["val_loss"] for h in history], "s-", label="validation")
+    a.axhline(np.log(2), color="0.6", ls="--", lw=0.8, label="chance (log 2)")
+    a.set_xlabel("epoch")
+    a.set_ylabel("softplus(E+ - E-)")
+    a.legend()
+    a.set_title("contrastive loss")
+    b.plot(ep, [h["train_gap"] for h in history], "o-", label="train")
+    b.plot(ep, [h["val_gap"] for h in history], "s-", label="validation")
+    b.axhline(0, color="0.6", ls="--", lw=0.8)
+    b.set_xlabel("epoch")
+    b.set_ylabel("mean E- - E+")
+    b.legend()
+    b.set_title("energy gap (higher is better)")
+    for ax in (a, b):
+        ax.grid(True, lw=0.3)
+    return save(fig, path)
+
+
+def draw_outcomes(trials: list[dict], path: Path) -> Path:
+    """The demo's executed grasps: which phases each passed."""
+    plt = pyplot()
+
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    phases = ["lifted", "held", "survived_shake"]
+    for i, t in enumerate(trials):
+        for j, k in enumerate(phases):
+            ax.scatter(j, i, s=300, marker="s", c="tab:green" if t[k] else "tab:red")
+        ax.text(len(phases) - 0.4, i, t["failure"] or "success", va="center", fontsize=8)
+    ax.set_xticks(range(len(phases)), ["lifted 20 cm", "held 5 s", "survived shake"])
+    ax.set_yticks(range(len(trials)), [f"#{t['rank']} {t['preshape']}" for t in trials])
+    ax.set_xlim(-0.5, len(phases) + 1.5)
+    ax.invert_yaxis()
+    ax.set_title("executed grasps, best ranked first (green: passed)", fontsize=10)
+    return save(fig, path)

@@ -12,7 +12,6 @@ A trial record is one line of ``trials.jsonl`` (see :mod:`shapegrasp.pipelines.e
 
 from __future__ import annotations
 
-import json
 import math
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -20,7 +19,9 @@ from typing import Any, Iterable
 
 import numpy as np
 
-__all__ = ["group_key", "group_success", "table_5_1", "summarize", "write_summary", "plot_object_success"]
+from shapegrasp.jsonsafe import dumps
+
+__all__ = ["group_key", "group_success", "table_5_1", "summarize", "ranking_stats", "write_summary"]
 
 THRESHOLDS = (0.1, 0.5, 0.9)
 
@@ -133,127 +134,14 @@ def ranking_stats(records: list[dict[str, Any]]) -> dict[str, Any] | None:
     return out
 
 
-def _markdown(s: dict[str, Any]) -> str:
-    m = s.get("meta", {})
-    lines = [f"# Evaluation: {m.get('method', '?')} on {m.get('objects', '?')} with {m.get('gripper', '?')}", ""]
-    if m:
-        lines.append(
-            f"view {m.get('view')}, {m.get('trials')} trials per group, yaws {m.get('yaws')}, "
-            f"elevations {m.get('elevations')}, seed {m.get('seed')}, rescale {m.get('rescale')}"
-        )
-        lines.append("")
-        for name, why in (m.get("skipped_objects") or {}).items():
-            lines.append(f"- skipped {name}: {why}")
-        if m.get("skipped_objects"):
-            lines.append("")
-    t = s["table_5_1"]
-    lines += [
-        f"**Top-1 success: {s['successes']}/{s['trials']} = {s['success_rate']:.3f}** "
-        f"(lifted {s['lifted_rate']:.3f}, held 5 s {s['held_rate']:.3f})",
-        "",
-        "## Group statistics (thesis Table 5.1)",
-        "",
-        "| groups | mean ↑ | std ↓ | ≥ 0.1 ↑ | ≥ 0.5 ↑ | ≥ 0.9 ↑ |",
-        "| ---: | ---: | ---: | ---: | ---: | ---: |",
-        f"| {t['groups']} | {t['mean']:.3f} | {t['std']:.3f} | {t['>=0.1']:.3f} | {t['>=0.5']:.3f} | {t['>=0.9']:.3f} |",
-        "",
-        "## Failure reasons",
-        "",
-        "| outcome | trials |",
-        "| --- | ---: |",
-    ]
-    for k, v in sorted(s["failures"].items(), key=lambda kv: -kv[1]):
-        lines.append(f"| {k} | {v} |")
-    if len(s.get("per_category", {})) > 1:
-        lines += ["", "## Per category", "", "| category | trials | success |", "| --- | ---: | ---: |"]
-        for k, v in s["per_category"].items():
-            lines.append(f"| {k} | {v['trials']} | {v['success_rate']:.3f} |")
-    rk = s.get("ranking")
-    if rk:
-        lines += [
-            "",
-            f"## Ranking (the top {rk['k']} grasps of {rk['trials']} plans executed)",
-            "",
-            "| top-1 | " + " | ".join(f"best of top {k}" for k in range(2, rk["k"] + 1)) + " |",
-            "| ---: | " + " | ".join("---:" for _ in range(2, rk["k"] + 1)) + " |",
-            f"| {rk['top1']:.3f} | " + " | ".join(f"{rk[f'best_of_top{k}']:.3f}" for k in range(2, rk["k"] + 1)) + " |",
-            "",
-            "Success by rank: " + ", ".join(f"{i + 1}: {v:.3f}" for i, v in enumerate(rk["rank_success"])),
-        ]
-    p = s["planning_time_s"]
-    lines += ["", "## Planning time (s)", ""]
-    if p.get("n"):
-        lines += [
-            "| mean | std | median | p90 | max |",
-            "| ---: | ---: | ---: | ---: | ---: |",
-            f"| {p['mean']:.3f} | {p['std']:.3f} | {p['median']:.3f} | {p['p90']:.3f} | {p['max']:.3f} |",
-        ]
-        if s["planning_stages_mean_s"]:
-            lines += ["", "Mean per stage: " + ", ".join(f"{k} {v:.3f}" for k, v in s["planning_stages_mean_s"].items())]
-    lines += [
-        "",
-        "## Per object",
-        "",
-        "| object | trials | success | lifted | scale | fits unscaled |",
-        "| --- | ---: | ---: | ---: | ---: | :---: |",
-    ]
-    for name, o in s["per_object"].items():
-        sc = o["scale"]
-        lines.append(
-            f"| {name} | {o['trials']} | {o['success_rate']:.2f} | {o['lifted_rate']:.2f} | "
-            f"{sc:.3f} | {'yes' if o['fits_unscaled'] else 'no'} |" if sc is not None else
-            f"| {name} | {o['trials']} | {o['success_rate']:.2f} | {o['lifted_rate']:.2f} | - | - |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def plot_object_success(summary: dict[str, Any], path: str | Path) -> Path:
-    """Bar chart of per-object success rates (sorted), as PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    items = sorted(summary["per_object"].items(), key=lambda kv: (-kv[1]["success_rate"], kv[0]))
-    names = [k for k, _ in items]
-    rates = [v["success_rate"] for _, v in items]
-    width = min(40.0, max(6.0, 0.18 * len(names) + 2))
-    fig, ax = plt.subplots(figsize=(width, 4.0))
-    ax.bar(range(len(names)), rates, color="tab:blue")
-    ax.axhline(summary["success_rate"], color="tab:red", lw=1, ls="--", label=f"overall {summary['success_rate']:.2f}")
-    ax.set_xticks(range(len(names)))
-    ax.set_xticklabels([n.replace("random_urdfs/", "r") for n in names], rotation=90, fontsize=7)
-    ax.set_ylim(0, 1.02)
-    ax.set_ylabel("success rate")
-    m = summary.get("meta", {})
-    ax.set_title(f"top-1 success per object: {m.get('method', '')} / {m.get('gripper', '')} / {m.get('view', '')}")
-    ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def _clean(x: Any) -> Any:
-    """Plain JSON: non-finite floats become null."""
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
-
-
 def write_summary(records: list[dict[str, Any]], out_dir: str | Path, meta: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write ``summary.json``, ``summary.md`` and ``success_by_object.png`` into ``out_dir``."""
     out = Path(out_dir)
     s = summarize(records, meta)
-    (out / "summary.json").write_text(json.dumps(_clean(s), indent=2))
-    (out / "summary.md").write_text(_markdown(s))
+    from shapegrasp.reports import markdown, plots
+
+    (out / "summary.json").write_text(dumps(s, indent=2))
+    (out / "summary.md").write_text(markdown.eval_markdown(s))
     if records:
-        plot_object_success(s, out / "success_by_object.png")
+        plots.plot_object_success(s, out / "success_by_object.png")
     return s

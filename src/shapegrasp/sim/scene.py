@@ -182,7 +182,7 @@ class Scene:
                 b.gravcomp = 1.0
         root.pos = list(cfg.park_position)
 
-        target = spec.worldbody.add_body(name=TARGET_BODY, mocap=True, pos=list(cfg.park_position))
+        spec.worldbody.add_body(name=TARGET_BODY, mocap=True, pos=list(cfg.park_position))
         weld = spec.add_equality()
         weld.name = "hand_weld"
         weld.type = mujoco.mjtEq.mjEQ_WELD
