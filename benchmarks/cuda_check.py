@@ -44,7 +44,9 @@ def main() -> int:
     ok = True
     steps = {}
     for dev in ("cpu", "cuda"):
-        pb = build_problem(inp, g, cfg.init, cfg.collision_points, torch.device(dev), 0, standoff=cfg.standoff, max_inner=cfg.max_inner_points)
+        pb = build_problem(
+            inp, g, cfg.init, cfg.collision_points, torch.device(dev), 0, standoff=cfg.standoff, max_inner=cfg.max_inner_points
+        )
         theta = pb.theta0.clone()
         theta[:, :3] = pb.com + 0.4 * (theta[:, :3] - pb.com)  # near the object, where collisions happen
         steps[dev] = evaluate(pb, theta, 1.0, cfg.w_com, cfg.w_ct)
@@ -57,12 +59,15 @@ def main() -> int:
 
     print("| gripper | method | device | median total (s) | best loss |")
     print("|---|---|---|---|---|")
-    for gripper, method, init in (("franka", "as-icp", {"per_preshape": 30, "top_down": 6}), ("kg3", "sgd-icp", {"per_preshape": 16, "top_down": 4})):
+    for gripper, method, init in (
+        ("franka", "as-icp", {"per_preshape": 30, "top_down": 6}),
+        ("kg3", "sgd-icp", {"per_preshape": 16, "top_down": 4}),
+    ):
         best = {}
         for dev in ("cpu", "cuda"):
             plan(inp, gripper, method=method, config={"init": init}, device=dev, seed=0, check_fit=False)
             times = []
-            for r in range(args.runs):
+            for _ in range(args.runs):
                 if dev == "cuda":
                     torch.cuda.synchronize()
                 t = time.perf_counter()

@@ -93,8 +93,10 @@ def main() -> int:
 
     pts, cam = partial_view()
     inp = prepare(pts, table="z0", viewpoint=cam, max_scene_points=1500)
-    print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
-          f"{args.threads} threads, device {args.device}")
+    print(
+        f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+        f"{args.threads} threads, device {args.device}"
+    )
     print(f"# command: python {' '.join(sys.argv)}")
     print(f"# cloud: {len(pts)} input points -> R {len(inp.object_points)} points, C {len(inp.scene_points)} points")
     cases = [

@@ -54,8 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     import mujoco
 
     from shapegrasp.data.objects import fit_scale, load_object, make_box
+    from shapegrasp.geometry import quaternion as quat
     from shapegrasp.grippers import load_gripper
-    from shapegrasp.sim import poses
     from shapegrasp.planners.topdown import top_down_grasp
     from shapegrasp.sim.camera import full_cloud
     from shapegrasp.sim.scene import Scene, SimConfig
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.noslip is not None:
         sim = replace(sim, noslip_iterations=args.noslip)
     tcfg = TrialConfig()
-    down = poses.mat_to_quat(np.diag([1.0, -1.0, -1.0]))
+    down = quat.from_rotmat(np.diag([1.0, -1.0, -1.0]))
     rows = []
     for gname in args.grippers.split(","):
         g = load_gripper(gname)

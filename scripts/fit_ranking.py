@@ -41,9 +41,14 @@ def rows(run_dirs: list[str], scale: float) -> tuple[np.ndarray, np.ndarray, np.
                 q = src.get("quality") or {}
                 if not q or src.get("matching_error") is None or q.get("sweep_low") is None:
                     continue
-                c = GraspContacts(**{k: torch.tensor([float(q[v] if q[v] is not None else np.inf)], dtype=torch.float64) for k, v in _KEYS.items()})
+                c = GraspContacts(
+                    **{k: torch.tensor([float(q[v] if q[v] is not None else np.inf)], dtype=torch.float64) for k, v in _KEYS.items()}
+                )
                 f = ranking_features(
-                    torch.tensor([src["matching_error"]], dtype=torch.float64), torch.tensor([src["com_distance"]], dtype=torch.float64), c, scale
+                    torch.tensor([src["matching_error"]], dtype=torch.float64),
+                    torch.tensor([src["com_distance"]], dtype=torch.float64),
+                    c,
+                    scale,
                 )
                 X.append([float(f[k][0]) for k in NAMES])
                 y.append(bool(t["success"]))
@@ -124,7 +129,9 @@ def main() -> None:
     w, b = fit(X, y, args.l2)
     top1 = float(np.mean([y[(plan == p)][0] for p in np.unique(plan)]))
     oracle = float(np.mean([y[plan == p].max() for p in np.unique(plan)]))
-    print(f"CV AUC {auc(cv, y):.3f}; top-1 as ranked {top1:.3f}, re-ranked by the CV fit {reranked(cv, y, plan):.3f}, best of the executed {oracle:.3f}")
+    print(
+        f"CV AUC {auc(cv, y):.3f}; top-1 as ranked {top1:.3f}, re-ranked by the CV fit {reranked(cv, y, plan):.3f}, best of the executed {oracle:.3f}"
+    )
     if args.check:
         Xc, yc, _, pc = rows(args.check, scale)
         sc = Xc @ w

@@ -16,8 +16,8 @@ import numpy as np
 
 from shapegrasp.grippers import load_gripper
 from shapegrasp.io.clouds import write_cloud
-from shapegrasp.sim.camera import CameraConfig, render_depth
 from shapegrasp.pipelines.eval import prepare_object
+from shapegrasp.sim.camera import CameraConfig, render_depth
 from shapegrasp.sim.scene import Scene
 
 OUT = Path(__file__).resolve().parents[1] / "src" / "shapegrasp" / "data" / "bundled"

@@ -29,11 +29,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from shapegrasp.reports import plots as viz
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.geometry import transforms as tf
 from shapegrasp.grippers import load_gripper
 from shapegrasp.planners.result import PREGRASP_DISTANCE, Grasp, PlanResult
+from shapegrasp.reports import plots as viz
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "FRAMES.md"

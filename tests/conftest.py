@@ -50,4 +50,6 @@ def box_scene(sim_gripper):
         return cache[key]
 
     return get
+
+
 # --- end of sim harness fixtures ------------------------------------------------------------

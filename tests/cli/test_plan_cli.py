@@ -33,8 +33,23 @@ def test_plan_writes_ranked_grasps_and_a_picture(scene_file, tmp_path, capsys):
     out = tmp_path / "grasps.json"
     png = tmp_path / "grasps.png"
     rc, stdout, err = run(
-        ["plan", "--gripper", "franka", "--cloud", str(scene_file), "--table", "z0", "--method", "sgd-icp",
-         "--seed", "1", "--out", str(out), "--png", str(png)],
+        [
+            "plan",
+            "--gripper",
+            "franka",
+            "--cloud",
+            str(scene_file),
+            "--table",
+            "z0",
+            "--method",
+            "sgd-icp",
+            "--seed",
+            "1",
+            "--out",
+            str(out),
+            "--png",
+            str(png),
+        ],
         capsys,
     )
     assert rc == 0, err

@@ -51,10 +51,31 @@ def test_objects_test_split_includes_named_models(capsys):
 
 def test_eval_then_execute_its_saved_grasps(tmp_path, capsys):
     out = tmp_path / "run"
-    rc = main([
-        "eval", "--gripper", "franka", "--objects", "cube", "--method", "sim-topdown", "--view", "full",
-        "--trials", "2", "--yaws", "0", "--workers", "1", "--out", str(out), "--seed", "3", "--no-progress", "--save-plans",
-    ])
+    rc = main(
+        [
+            "eval",
+            "--gripper",
+            "franka",
+            "--objects",
+            "cube",
+            "--method",
+            "sim-topdown",
+            "--view",
+            "full",
+            "--trials",
+            "2",
+            "--yaws",
+            "0",
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+            "--seed",
+            "3",
+            "--no-progress",
+            "--save-plans",
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "2/2 trials succeeded" in text and "groups 1" in text
@@ -100,10 +121,28 @@ def test_eval_with_the_library_planner_if_available(tmp_path, capsys):
     planners = pytest.importorskip("shapegrasp.planners")
     if not hasattr(planners, "plan"):
         pytest.skip("planners.plan not available yet")
-    rc = main([
-        "eval", "--objects", "cube", "--method", "sgd-icp", "--view", "partial", "--trials", "1", "--yaws", "0",
-        "--elevations", "35", "--workers", "1", "--out", str(tmp_path / "real"), "--no-progress",
-    ])
+    rc = main(
+        [
+            "eval",
+            "--objects",
+            "cube",
+            "--method",
+            "sgd-icp",
+            "--view",
+            "partial",
+            "--trials",
+            "1",
+            "--yaws",
+            "0",
+            "--elevations",
+            "35",
+            "--workers",
+            "1",
+            "--out",
+            str(tmp_path / "real"),
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     rec = json.loads((tmp_path / "real" / "trials.jsonl").read_text().splitlines()[0])
     assert rec["plan_time"] > 0 and (rec["failure"] in (None, "no grasp", "planner error") or isinstance(rec["failure"], str))

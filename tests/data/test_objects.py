@@ -40,7 +40,9 @@ def test_splits_have_spec_sizes_and_are_disjoint():
     assert "random_urdfs/000" in train and "random_urdfs/599" in train
     assert "random_urdfs/600" in val and "random_urdfs/799" in val
     assert "random_urdfs/800" in test and "random_urdfs/999" in test
-    assert set(list_objects(None)) == train | val | test | set(list_objects("household-train") + list_objects("household-val") + list_objects("household-test"))
+    assert set(list_objects(None)) == train | val | test | set(
+        list_objects("household-train") + list_objects("household-val") + list_objects("household-test")
+    )
     assert SPLITS == {"train": (0, 600), "val": (600, 800), "test": (800, 1000)}
 
 

@@ -9,12 +9,12 @@ import pytest
 import torch
 
 from shapegrasp.energy.checkpoint import load_checkpoint, save_checkpoint
-from shapegrasp.pipelines.dataset import PairConfig, View, make_pairs
 from shapegrasp.energy.model import EnergyModel, EnergyModelConfig
-from shapegrasp.pipelines.train import TrainConfig, train
 from shapegrasp.errors import CheckpointError
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.grippers import load_gripper
+from shapegrasp.pipelines.dataset import PairConfig, View, make_pairs
+from shapegrasp.pipelines.train import TrainConfig, train
 
 SMALL = EnergyModelConfig(conv_widths=(16, 16, 32, 32, 64), feature_dim=16, mlp_widths=(32, 32, 16), object_points=64, gripper_points=32)
 
@@ -22,7 +22,9 @@ SMALL = EnergyModelConfig(conv_widths=(16, 16, 32, 32, 64), feature_dim=16, mlp_
 @pytest.mark.parametrize("variant", ["pose", "posed"])
 def test_energy_is_invariant_to_point_order(variant):
     torch.manual_seed(0)
-    m = EnergyModel(EnergyModelConfig(**{**SMALL.to_dict(), "variant": variant, "conv_widths": SMALL.conv_widths, "mlp_widths": SMALL.mlp_widths})).eval()
+    m = EnergyModel(
+        EnergyModelConfig(**{**SMALL.to_dict(), "variant": variant, "conv_widths": SMALL.conv_widths, "mlp_widths": SMALL.mlp_widths})
+    ).eval()
     obj = torch.randn(4, 64, 3) * 0.03
     grip = torch.randn(4, 32, 3) * 0.05
     tcp = torch.randn(4, 3) * 0.05
@@ -46,23 +48,45 @@ def synthetic_views(n_views=12, seed=0):
         com = pts.mean(0)
         n = 20
         yaw = rng.uniform(0, np.pi, n)
-        q = Q.multiply(Q.from_axis_angle(torch.tensor([0.0, 0, 1]).expand(n, 3), torch.as_tensor(yaw, dtype=torch.float32)),
-                       torch.as_tensor(down, dtype=torch.float32).expand(n, 4)).double().numpy()
+        q = (
+            Q.multiply(
+                Q.from_axis_angle(torch.tensor([0.0, 0, 1]).expand(n, 3), torch.as_tensor(yaw, dtype=torch.float32)),
+                torch.as_tensor(down, dtype=torch.float32).expand(n, 4),
+            )
+            .double()
+            .numpy()
+        )
         good_tcp = com + rng.normal(scale=0.004, size=(n, 3))
         bad_tcp = com + rng.normal(scale=0.004, size=(n, 3)) + [0.06, 0.0, 0.0]
         tcps_world = np.r_[good_tcp, bad_tcp]
         qq = np.r_[q, q]
         flange = tcps_world - Q.rotate(torch.as_tensor(qq), torch.as_tensor(tcp).expand(2 * n, 3)).numpy()
-        views.append(View(f"blob/{v}", "blob", pts, com, np.c_[flange, qq], np.zeros(2 * n, dtype=np.int64),
-                          np.r_[np.ones(n, bool), np.zeros(n, bool)]))
+        views.append(
+            View(
+                f"blob/{v}",
+                "blob",
+                pts,
+                com,
+                np.c_[flange, qq],
+                np.zeros(2 * n, dtype=np.int64),
+                np.r_[np.ones(n, bool), np.zeros(n, bool)],
+            )
+        )
     return views, g
 
 
 @pytest.mark.parametrize("scheme", ["balanced", "group"])
 def test_loss_decreases_on_separable_data(tmp_path, scheme):
     views, g = synthetic_views()
-    cfg = TrainConfig(epochs=10, batch_size=32, lr=3e-3, val_fraction=0.25, seed=0, model=SMALL,
-                      pairs=PairConfig(scheme=scheme, positives_per_group=32, local_translation=0.05))
+    cfg = TrainConfig(
+        epochs=10,
+        batch_size=32,
+        lr=3e-3,
+        val_fraction=0.25,
+        seed=0,
+        model=SMALL,
+        pairs=PairConfig(scheme=scheme, positives_per_group=32, local_translation=0.05),
+    )
     model, hist = train(views, g, cfg, tmp_path / "m", progress=False)
     assert hist[-1]["train_loss"] < 0.6 * hist[0]["train_loss"]
     assert hist[-1]["train_loss"] < np.log(2)

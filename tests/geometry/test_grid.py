@@ -8,7 +8,9 @@ def test_trilinear_is_exact_for_linear_fields_and_grows_outside():
     spec = GridSpec.around(np.array([-0.1, -0.05, 0.0]), np.array([0.1, 0.05, 0.2]), 0.01, 0.0)
     c = spec.cell_centers()
     vals = (2 * c[..., 0] - 3 * c[..., 1] + 0.5 * c[..., 2] + 1)[None]
-    pts = torch.rand(1, 500, 3, dtype=torch.float64) * torch.tensor([0.2, 0.1, 0.2], dtype=torch.float64) + torch.tensor([-0.1, -0.05, 0.0], dtype=torch.float64)
+    pts = torch.rand(1, 500, 3, dtype=torch.float64) * torch.tensor([0.2, 0.1, 0.2], dtype=torch.float64) + torch.tensor(
+        [-0.1, -0.05, 0.0], dtype=torch.float64
+    )
     ref = 2 * pts[..., 0] - 3 * pts[..., 1] + 0.5 * pts[..., 2] + 1
     inside = torch.all((pts >= torch.tensor(spec.origin)) & (pts <= torch.tensor(spec.upper)), dim=-1)
     out = trilinear(vals, spec, pts, outside_grows=False)

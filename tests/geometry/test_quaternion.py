@@ -11,9 +11,7 @@ from shapegrasp.geometry import quaternion as Q
 
 TOL = {torch.float32: 2e-5, torch.float64: 1e-10}
 
-quats = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(
-    lambda v: sum(x * x for x in v) > 1e-3
-)
+quats = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(lambda v: sum(x * x for x in v) > 1e-3)
 vecs = st.lists(st.floats(-2, 2, allow_nan=False), min_size=3, max_size=3)
 
 

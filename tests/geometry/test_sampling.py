@@ -73,7 +73,14 @@ def test_surface_init_straddles_walls_with_a_downward_approach():
     from shapegrasp.geometry.sampling import surface_init
 
     a = torch.linspace(0, 2 * math.pi, 200, dtype=torch.float64)[:-1]
-    wall = torch.stack([0.05 * torch.cos(a), 0.05 * torch.sin(a), 0.02 + 0.03 * torch.rand(len(a), dtype=torch.float64, generator=torch.Generator().manual_seed(0))], -1)
+    wall = torch.stack(
+        [
+            0.05 * torch.cos(a),
+            0.05 * torch.sin(a),
+            0.02 + 0.03 * torch.rand(len(a), dtype=torch.float64, generator=torch.Generator().manual_seed(0)),
+        ],
+        -1,
+    )
     n_wall = torch.stack([torch.cos(a), torch.sin(a), torch.zeros_like(a)], -1)
     top = torch.stack([0.02 * torch.cos(a), 0.02 * torch.sin(a), torch.full_like(a, 0.05)], -1)
     n_top = torch.zeros_like(top)
@@ -92,5 +99,5 @@ def test_surface_init_straddles_walls_with_a_downward_approach():
     assert torch.det(R).sub(1).abs().max() < 1e-9
     # spread around the wall: farthest-point anchors
     ang = torch.atan2(t[:, 1], t[:, 0]).sort().values
-    assert (ang.diff().max() < 2 * math.pi / 8 * 1.6)
+    assert ang.diff().max() < 2 * math.pi / 8 * 1.6
     assert surface_init(top, n_top, 4).shape == (0, 7)  # only tops: no anchors

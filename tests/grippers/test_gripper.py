@@ -6,7 +6,6 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
-import torch
 import yaml
 
 from shapegrasp.errors import GripperError, InputFileError
@@ -100,9 +99,18 @@ def test_cache_key_follows_the_description(tmp_path):
 def test_toml_description_equals_yaml(tmp_path):
     shutil.copy(EXAMPLES / "box_jaw.xml", tmp_path / "box_jaw.xml")
     d = yaml.safe_load((EXAMPLES / "box_jaw.yaml").read_text())
-    lines = [f'name = "{d["name"]}"', f'model = "{d["model"]}"', f'root_body = "{d["root_body"]}"',
-             f"grasp_center = {d['grasp_center']}", f"max_opening = {d['max_opening']}",
-             "[actuation]", 'joints = ["left_slide"]', "closed = {left_slide = 0.0}", "kp = 500.0", "force_limit = 30.0"]
+    lines = [
+        f'name = "{d["name"]}"',
+        f'model = "{d["model"]}"',
+        f'root_body = "{d["root_body"]}"',
+        f"grasp_center = {d['grasp_center']}",
+        f"max_opening = {d['max_opening']}",
+        "[actuation]",
+        'joints = ["left_slide"]',
+        "closed = {left_slide = 0.0}",
+        "kp = 500.0",
+        "force_limit = 30.0",
+    ]
     for c in d["couplings"]:
         lines += ["[[couplings]]", f'joint = "{c["joint"]}"', f'follows = "{c["follows"]}"', f"ratio = {c['ratio']}"]
     for p in d["preshapes"]:

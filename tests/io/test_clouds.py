@@ -53,8 +53,9 @@ def test_round_trip_is_exact(tmp_path, name, encoding):
 
 @settings(max_examples=12, deadline=None)
 @given(
-    pts=arrays(np.float64, st.tuples(st.integers(MIN_POINTS, 60), st.just(3)),
-               elements=st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=True)),  # fmt: skip
+    pts=arrays(
+        np.float64, st.tuples(st.integers(MIN_POINTS, 60), st.just(3)), elements=st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=True)
+    ),  # fmt: skip
     fmt=st.sampled_from(FORMATS),
 )
 def test_round_trip_property(pts, fmt):
@@ -228,7 +229,8 @@ MALFORMED = {
     "bad_type.ply": b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n1\n",
     "text.ply": b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n1 two 3\n",
     "short.ply": b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n4 5 6\n",
-    "trunc.ply": b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nproperty float y\nproperty float z\nend_header\n" + b"\0" * 50,
+    "trunc.ply": b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    + b"\0" * 50,
     "no_data.pcd": b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\n",
     "no_fields.pcd": b"VERSION 0.7\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nPOINTS 1\nDATA ascii\n1 2 3\n",
     "no_z.pcd": b"VERSION 0.7\nFIELDS x y\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n1 2\n",

@@ -176,8 +176,12 @@ def test_object_cropped_out_is_reported(scene):
 
 @pytest.mark.parametrize(
     "points,match",
-    [(np.zeros((0, 3)), "empty"), (np.zeros((31, 3)), "only 31"), (np.full((40, 3), np.nan), "NaN"),
-     (np.random.default_rng(0).uniform(0, 400, (100, 3)), "--units mm")],  # fmt: skip
+    [
+        (np.zeros((0, 3)), "empty"),
+        (np.zeros((31, 3)), "only 31"),
+        (np.full((40, 3), np.nan), "NaN"),
+        (np.random.default_rng(0).uniform(0, 400, (100, 3)), "--units mm"),
+    ],  # fmt: skip
 )
 def test_bad_clouds(points, match):
     with pytest.raises(CloudError, match=match):

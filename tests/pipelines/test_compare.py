@@ -16,8 +16,8 @@ from shapegrasp.energy.checkpoint import save_checkpoint
 from shapegrasp.energy.model import EnergyModel, EnergyModelConfig
 from shapegrasp.errors import CheckpointError, ConfigError
 from shapegrasp.pipelines.compare import run_compare
-from shapegrasp.reports.comparison import view_mismatches
 from shapegrasp.pipelines.eval import EvalConfig, read_records
+from shapegrasp.reports.comparison import Comparison, view_mismatches
 
 METHODS = ["random", "antipodal", "sgd-icp", "hybrid"]
 SMALL_INIT = {"per_preshape": 8, "top_down": 2}
@@ -86,6 +86,7 @@ def test_report_files_are_complete(compared):
         assert data.startswith(b"\x89PNG") and len(data) > 5000, f
     doc = json.loads((out / "comparison.json").read_text())
     assert doc["methods"] == METHODS and set(doc["results"]) == set(METHODS) and doc["not_run"] == {}
+    assert isinstance(c, Comparison) and doc == c.to_dict()  # the typed document is what was written
     for m in METHODS:
         r = doc["results"][m]
         assert r["trials"] == r["expected_trials"] == 2 and r["complete"]
@@ -152,7 +153,12 @@ def test_a_labelled_entry_runs_a_method_again_with_its_own_options(compared, tmp
     c0, out, _ = compared
     runs = ["random", "random@few"]
     c = run_compare(
-        EvalConfig(**BASE), runs, tmp_path, planner_configs={"random": {"samples": 100}, "random@few": {"samples": 20}}, workers=1, progress=False
+        EvalConfig(**BASE),
+        runs,
+        tmp_path,
+        planner_configs={"random": {"samples": 100}, "random@few": {"samples": 20}},
+        workers=1,
+        progress=False,
     )
     assert c["methods"] == runs and c["identical_views"]["ok"]
     assert c["results"]["random@few"]["planner_overrides"]["samples"] == 20

@@ -11,12 +11,14 @@ import h5py
 import numpy as np
 import pytest
 
-from shapegrasp.pipelines.dataset import load_views
 from shapegrasp.pipelines.datagen import DatagenConfig, generate
+from shapegrasp.pipelines.dataset import load_views
 
 # one object, two yaws, one elevation, few grasps and particles: seconds per view
 CFG = DatagenConfig(
-    yaws=(0.0, 90.0), elevations=(35.0,), grasps_per_view=3,
+    yaws=(0.0, 90.0),
+    elevations=(35.0,),
+    grasps_per_view=3,
     planner_config={"svgd_iterations": 5, "sgd_iterations": 8, "init": {"per_preshape": 8, "top_down": 2}},
 )
 OBJECTS = ["cube"]
@@ -65,7 +67,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.skipif(shutil.which("ray") is None and not (sys.prefix and shutil.which("ray", path=f"{sys.prefix}/bin")), reason="ray not installed")
+@pytest.mark.skipif(
+    shutil.which("ray") is None and not (sys.prefix and shutil.which("ray", path=f"{sys.prefix}/bin")), reason="ray not installed"
+)
 def test_a_small_job_through_a_real_local_ray_head(tmp_path):
     import os
     import secrets
@@ -78,9 +82,21 @@ def test_a_small_job_through_a_real_local_ray_head(tmp_path):
     # Ray >= 2.61 authenticates every cluster with a shared token: give head and client the same one
     env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(16)}
     start = subprocess.run(
-        [ray_bin, "start", "--head", f"--port={port}", "--node-ip-address=127.0.0.1", "--num-cpus=1",
-         "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={env_tmp}"],
-        capture_output=True, text=True, timeout=180, env=env,
+        [
+            ray_bin,
+            "start",
+            "--head",
+            f"--port={port}",
+            "--node-ip-address=127.0.0.1",
+            "--num-cpus=1",
+            "--include-dashboard=false",
+            "--disable-usage-stats",
+            f"--temp-dir={env_tmp}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env=env,
     )
     assert start.returncode == 0, start.stderr[-2000:]
     try:

@@ -6,9 +6,9 @@ import torch
 from shapegrasp.cli.main import main
 from shapegrasp.data.bundled import bundled_cloud
 from shapegrasp.energy.checkpoint import save_checkpoint
-from shapegrasp.pipelines.energy_map import energy_slice
 from shapegrasp.energy.model import EnergyModel, EnergyModelConfig
 from shapegrasp.io.prepare import prepare
+from shapegrasp.pipelines.energy_map import energy_slice
 
 SMALL = EnergyModelConfig(conv_widths=(16, 16, 32, 32, 64), feature_dim=16, mlp_widths=(32, 32, 16), object_points=64, gripper_points=32)
 

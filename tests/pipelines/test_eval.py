@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from shapegrasp.errors import CloudError, ConfigError
+from shapegrasp.jsonsafe import dumps
+from shapegrasp.pipelines.eval import EvalConfig, read_records, run_eval, trial_specs
 from shapegrasp.planners.result import PlanResult
 from shapegrasp.planners.topdown import TopDownPlanner
-from shapegrasp.pipelines.eval import EvalConfig, read_records, run_eval, trial_specs
-from shapegrasp.reports.summary import group_success, summarize, table_5_1
+from shapegrasp.reports.summary import EvalSummary, group_success, summarize, table_5_1
 from shapegrasp.sim.trial import TrialConfig
 
 FAST = TrialConfig(hold_time=1.0, shake_cycles=1)  # short simulations for the tests
@@ -38,7 +39,24 @@ def test_small_run_writes_records_and_summaries(tmp_path):
     assert len(recs) == 4 and s["trials"] == 4
     assert len({r["key"] for r in recs}) == 4
     r = recs[0]
-    for k in ("object", "yaw", "trial", "seed", "scale", "fits_unscaled", "mass", "plan_time", "n_grasps", "grasp", "success", "lifted", "held", "survived_shake", "failure", "sim"):
+    for k in (
+        "object",
+        "yaw",
+        "trial",
+        "seed",
+        "scale",
+        "fits_unscaled",
+        "mass",
+        "plan_time",
+        "n_grasps",
+        "grasp",
+        "success",
+        "lifted",
+        "held",
+        "survived_shake",
+        "failure",
+        "sim",
+    ):
         assert k in r, k
     assert r["scale"] == 1.0 and r["fits_unscaled"] is True and r["mass"] == pytest.approx(0.1)
     assert s["success_rate"] == 1.0  # top-down on a 5 cm cube from its full cloud
@@ -141,12 +159,29 @@ def test_table_5_1_statistics():
 
 
 def _rec(obj, yaw, e, t, ok, failure=None, plan_time=1.0):
-    return {"key": f"{obj}|{yaw}|{e}|{t}", "object": obj, "yaw": yaw, "elevation_index": e, "trial": t, "success": ok,
-            "lifted": ok, "held": ok, "failure": None if ok else failure, "plan_time": plan_time, "scale": 1.0, "fits_unscaled": True}
+    return {
+        "key": f"{obj}|{yaw}|{e}|{t}",
+        "object": obj,
+        "yaw": yaw,
+        "elevation_index": e,
+        "trial": t,
+        "success": ok,
+        "lifted": ok,
+        "held": ok,
+        "failure": None if ok else failure,
+        "plan_time": plan_time,
+        "scale": 1.0,
+        "fits_unscaled": True,
+    }
 
 
 def test_groups_and_summary():
-    recs = [_rec("a", 0, 0, 0, True), _rec("a", 0, 0, 1, False, "slip on lift"), _rec("a", 0, 1, 0, True), _rec("b", 90, 0, 0, False, "empty close", 3.0)]
+    recs = [
+        _rec("a", 0, 0, 0, True),
+        _rec("a", 0, 0, 1, False, "slip on lift"),
+        _rec("a", 0, 1, 0, True),
+        _rec("b", 90, 0, 0, False, "empty close", 3.0),
+    ]
     g = group_success(recs)
     assert g == {"a|yaw=0|elev=0": 0.5, "a|yaw=0|elev=1": 1.0, "b|yaw=90|elev=0": 0.0}
     one_elev = group_success([r for r in recs if r["elevation_index"] == 0])
@@ -155,6 +190,11 @@ def test_groups_and_summary():
     assert s["success_rate"] == 0.5 and s["per_object"]["a"]["success_rate"] == pytest.approx(2 / 3)
     assert s["failures"] == {"success": 2, "slip on lift": 1, "empty close": 1}
     assert s["planning_time_s"]["mean"] == pytest.approx(1.5) and s["planning_time_s"]["max"] == 3.0
+    # typed, and written as the same keys it reads by
+    assert isinstance(s, EvalSummary) and s.success_rate == s["success_rate"]
+    assert json.loads(dumps(s)) == s.to_dict() and list(s.to_dict()) == list(s)
+    with pytest.raises(KeyError):
+        s["no such statistic"]
 
 
 def test_broken_objects_are_skipped_and_reported(tmp_path):

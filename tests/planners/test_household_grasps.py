@@ -9,13 +9,13 @@ import torch
 
 from shapegrasp.data.household import build_household
 from shapegrasp.data.objects import load_object
+from shapegrasp.geometry import quaternion as quat
 from shapegrasp.grippers import load_gripper
 from shapegrasp.io.prepare import prepare
 from shapegrasp.planners import plan
-from shapegrasp.planners.config import SGDICPConfig, config_from_dict
+from shapegrasp.planners.config import config_from_dict
 from shapegrasp.planners.problem import problem_for
 from shapegrasp.planners.select import rank_particles, tcp_to_flange
-from shapegrasp.sim import poses
 from shapegrasp.sim.camera import CameraConfig, render_depth
 from shapegrasp.sim.scene import Scene
 from shapegrasp.sim.trial import run_trial
@@ -47,7 +47,7 @@ def test_bowl_wider_than_the_gripper_gets_a_rim_grasp_that_holds(franka):
     r = float(np.linalg.norm(radial))
     assert abs(r - p["diameter"] / 2) < 0.02, f"TCP {r * 100:.1f} cm from the axis, rim at {p['diameter'] * 50:.1f}"
     assert g.tcp[2] > p["height"] - 0.04
-    closing = poses.quat_to_mat(g.pose[3:])[:, 1]
+    closing = quat.to_rotmat(g.pose[3:])[:, 1]
     assert abs(closing[:2] @ radial / r) > 0.8
     assert g.quality["region_points"] >= 4 and g.quality["touch_sides"] == 2
     t = run_trial(scene, g.pose, g.joints, 0.0)
@@ -84,7 +84,7 @@ def test_ranking_puts_the_5mm_match_before_the_40mm_one(box_input, franka):
     res = plan(box_input, franka, method="sgd-icp", seed=0)
     good = next(g for g in res.grasps if np.sqrt(g.matching_error) < 0.007)
     k = good.preshape_index
-    R = poses.quat_to_mat(good.pose[3:])
+    R = quat.to_rotmat(good.pose[3:])
     q = torch.as_tensor(good.pose[3:], dtype=pb.dtype)
     # flange pose (input frame) -> TCP-frame pose in the planning frame (z0: a pure shift)
     shift = np.asarray(box_input.T_cloud_plan[:3])
@@ -103,4 +103,6 @@ def test_ranking_puts_the_5mm_match_before_the_40mm_one(box_input, franka):
         assert rms[i_good] < 0.008 and rms[i_bad] > 0.03, (float(rms[i_good]), float(rms[i_bad]))
         assert bool(ev.free[i_good]) and bool(ev.free[i_bad])
         assert int(order[0]) == i_good
-        np.testing.assert_allclose(tcp_to_flange(theta[i_good : i_good + 1].double(), pb.tcp[k : k + 1].double())[0, :3].numpy() + shift, good.pose[:3], atol=1e-5)
+        np.testing.assert_allclose(
+            tcp_to_flange(theta[i_good : i_good + 1].double(), pb.tcp[k : k + 1].double())[0, :3].numpy() + shift, good.pose[:3], atol=1e-5
+        )

@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 
 from shapegrasp.energy.checkpoint import save_checkpoint
+from shapegrasp.energy.field import EnergyField
 from shapegrasp.energy.model import EnergyModel, EnergyModelConfig
 from shapegrasp.errors import CheckpointError
 from shapegrasp.grippers import load_gripper
 from shapegrasp.planners import plan
 from shapegrasp.planners.config import config_from_dict
-from shapegrasp.energy.field import EnergyField
 from shapegrasp.planners.problem import build_problem
 
 SMALL = dict(conv_widths=(16, 16, 32, 32, 64), feature_dim=16, mlp_widths=(32, 32, 16), object_points=64, gripper_points=32)

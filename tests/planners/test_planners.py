@@ -33,8 +33,16 @@ def test_sgd_icp_recovers_the_pose_of_an_object_shaped_like_the_inner_surface():
     obj = posed(true_pose, p.points_S + 0.004 * p.normals_S)
     inp = prepare(obj, table="none")
     # start from perturbed poses: 2 cm and 15 degrees around the truth
-    cfg = {"init": {"method": "gmm", "gmm_means": [true_pose.tolist()], "per_preshape": 8, "top_down": 0,
-                    "gmm_std_translation": 0.02, "gmm_std_rotation_deg": 15.0}}
+    cfg = {
+        "init": {
+            "method": "gmm",
+            "gmm_means": [true_pose.tolist()],
+            "per_preshape": 8,
+            "top_down": 0,
+            "gmm_std_translation": 0.02,
+            "gmm_std_rotation_deg": 15.0,
+        }
+    }
     res = plan(inp, g, method="sgd-icp", config=cfg, seed=3, check_fit=False)
     assert res.grasps, "no collision-free grasp"
     best = next(gr for gr in res.grasps if gr.preshape == p.name)

@@ -47,8 +47,15 @@ def test_pose_diversity_definition():
 
 def test_group_diversity_separates_attempted_and_successful():
     def rec(t, x, ok, elev=0):
-        return {"key": f"k{t}", "object": "cube", "yaw": 0.0, "elevation_index": elev, "trial": t, "success": ok,
-                "grasp": {"pose": _pose(x), "preshape": "p"}}
+        return {
+            "key": f"k{t}",
+            "object": "cube",
+            "yaw": 0.0,
+            "elevation_index": elev,
+            "trial": t,
+            "success": ok,
+            "grasp": {"pose": _pose(x), "preshape": "p"},
+        }
 
     recs = [rec(0, 0.0, True), rec(1, 0.02, True), rec(2, 0.1, False), rec(3, 0.0, False, elev=1)]
     recs.append({"key": "k4", "object": "cube", "yaw": 0.0, "elevation_index": 0, "trial": 4, "success": False, "failure": "no grasp"})

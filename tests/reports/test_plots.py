@@ -11,12 +11,12 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from shapegrasp.reports import plots as viz
 from shapegrasp.errors import GripperError
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.geometry import transforms as tf
 from shapegrasp.grippers import load_gripper
 from shapegrasp.planners.result import PREGRASP_DISTANCE, Grasp, PlanResult
+from shapegrasp.reports import plots as viz
 
 ROOT = Path(__file__).resolve().parents[2]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

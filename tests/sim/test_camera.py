@@ -9,7 +9,8 @@ import pytest
 
 from shapegrasp.data.objects import load_object, make_box
 from shapegrasp.errors import ConfigError
-from shapegrasp.sim import poses
+from shapegrasp.geometry import quaternion as quat
+from shapegrasp.geometry import transforms as tf
 from shapegrasp.sim.camera import CameraConfig, camera_pose, full_cloud, render_depth
 from shapegrasp.sim.scene import Scene
 
@@ -26,7 +27,7 @@ def box(sim_gripper):
 def _faces(scene):
     """Outward normals and offsets (n·p = d) of the settled box's six faces, world frame."""
     T = scene.object_pose()
-    R = poses.quat_to_mat(T[3:])
+    R = quat.to_rotmat(T[3:])
     out = []
     for axis in range(3):
         for sign in (1.0, -1.0):
@@ -59,7 +60,7 @@ def test_depth_view_of_a_box_sees_exactly_its_visible_faces(box, elevation, azim
     np.testing.assert_allclose(table[:, 2], 0.0, atol=1e-9)  # table points on z = 0
     # no table point under the box's footprint (it is hidden by the box)
     T = box.object_pose()
-    local = poses.transform(poses.invert(T), table)
+    local = tf.transform_points(tf.invert_pose(T), table)
     under = (np.abs(local[:, 0]) < EXT[0] / 2 - 1e-3) & (np.abs(local[:, 1]) < EXT[1] / 2 - 1e-3)
     assert not under.any()
     # cropped to a box around the object
@@ -79,7 +80,7 @@ def test_camera_pose_looks_at_the_target():
     target = np.array([0.1, -0.2, 0.05])
     for el, az in [(30, 180), (89.9, 0), (90, 45), (-10, 300)]:
         T = camera_pose(target, 0.6, el, az)
-        R = poses.quat_to_mat(T[3:])
+        R = quat.to_rotmat(T[3:])
         np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-9)
         fwd = R[:, 2]
         np.testing.assert_allclose(fwd, (target - T[:3]) / np.linalg.norm(target - T[:3]), atol=1e-9)
@@ -134,9 +135,9 @@ def test_full_cloud_lies_on_the_outer_surface():
         n = np.asarray(p.mesh.face_normals)
         d = np.einsum("ij,ij->i", n, np.asarray(p.mesh.triangles_center))
         assert not ((pts @ n.T - d).max(axis=1) < -1e-3).any()
-    pose = np.array([0.1, 0.0, 0.0, *poses.yaw_quat(math.radians(90))])
+    pose = np.array([0.1, 0.0, 0.0, *quat.yaw(math.radians(90))])
     moved = full_cloud(mug, 1500, pose=pose, seed=1)
-    np.testing.assert_allclose(moved, poses.transform(pose, pts), atol=1e-12)
+    np.testing.assert_allclose(moved, tf.transform_points(pose, pts), atol=1e-12)
 
 
 def test_camera_config_validation():

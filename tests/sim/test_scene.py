@@ -12,8 +12,9 @@ import pytest
 import trimesh
 
 from shapegrasp.data.objects import load_object, make_box
+from shapegrasp.geometry import quaternion as quat
+from shapegrasp.geometry import transforms as tf
 from shapegrasp.grippers.model import PREFIX
-from shapegrasp.sim import poses
 from shapegrasp.sim.scene import HAND_GROUP, Scene, SimConfig
 
 GRIPPERS = ("franka", "kg3", "barrett")
@@ -40,7 +41,7 @@ def test_hand_tracks_its_mocap_command_at_rest(gripper, box_scene, sim_gripper):
         assert not scene.touching("hand", "object")[0] and not scene.touching("hand", "table")[0]
         hand = scene.hand_pose()
         assert np.linalg.norm(hand[:3] - pose[:3]) < 0.002
-        assert math.degrees(poses.angle_between(hand[3:], pose[3:])) < 1.0
+        assert math.degrees(quat.geodesic_angle(hand[3:], pose[3:])) < 1.0
         # and the fingers hold their open preshape
         np.testing.assert_allclose(scene.data.qpos[scene.finger_qadr], scene.preshape_qpos(preshape.joints), atol=2e-3)
 
@@ -82,17 +83,17 @@ def test_finger_geoms_sit_where_the_planner_puts_them(gripper, box_scene, sim_gr
     plan_slots = _geom_slots(hm, collide)
     scene_slots = _geom_slots(scene.model, scene.hand_geoms)
     assert set(plan_slots) == set(scene_slots)
-    T = np.array([0.05, -0.02, 0.4, *poses.mat_to_quat(np.diag([1.0, -1.0, -1.0]))])  # pointing down
+    T = np.array([0.05, -0.02, 0.4, *quat.from_rotmat(np.diag([1.0, -1.0, -1.0]))])  # pointing down
     for pre in g.preshapes:
         scene.reset(0.0)
         scene.place_hand(T, pre.joints)
         d = scene.data
         for slot, sgid in scene_slots.items():
             part_pose = pre.part_poses[planner_names[plan_slots[slot]]]
-            expected = poses.compose(T, part_pose)
-            got_q = poses.mat_to_quat(d.geom_xmat[sgid].reshape(3, 3))
+            expected = tf.compose_poses(T, part_pose)
+            got_q = quat.from_rotmat(d.geom_xmat[sgid].reshape(3, 3))
             np.testing.assert_allclose(d.geom_xpos[sgid], expected[:3], atol=1e-6)
-            assert poses.angle_between(got_q, expected[3:]) < 1e-5
+            assert quat.geodesic_angle(got_q, expected[3:]) < 1e-5
         # The finger meshes' world vertices span the planner's full surface cloud G.
         verts = []
         for sgid in scene.hand_geoms:
@@ -102,7 +103,7 @@ def test_finger_geoms_sit_where_the_planner_puts_them(gripper, box_scene, sim_gr
                 v = scene.model.mesh_vert[a : a + n]
                 verts.append(v @ d.geom_xmat[sgid].reshape(3, 3).T + d.geom_xpos[sgid])
         if verts:
-            V = poses.transform(poses.invert(T), np.concatenate(verts))
+            V = tf.transform_points(tf.invert_pose(T), np.concatenate(verts))
             tol = 1.5 * g.description.full_voxel
             np.testing.assert_allclose(V.min(0), pre.points_G.min(0), atol=tol)
             np.testing.assert_allclose(V.max(0), pre.points_G.max(0), atol=tol)
@@ -163,7 +164,7 @@ def test_settle_turns_a_box_by_the_yaw(sim_gripper):
     scene = Scene(make_box((0.08, 0.03, 0.02)), sim_gripper("franka"))
     for yaw in (0.0, 90.0, 180.0, 270.0):
         q = scene.settle(yaw).object_pose[3:]
-        assert math.degrees(poses.angle_between(q, poses.yaw_quat(math.radians(yaw)))) < 1.0
+        assert math.degrees(quat.geodesic_angle(q, quat.yaw(math.radians(yaw)))) < 1.0
 
 
 def test_unstable_state_is_detected(box_scene):

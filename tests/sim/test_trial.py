@@ -8,17 +8,17 @@ import numpy as np
 import pytest
 
 from shapegrasp.errors import ConfigError
-from shapegrasp.sim import poses
+from shapegrasp.geometry import quaternion as quat
 from shapegrasp.sim.trial import FAILURE_REASONS, TrialConfig, min_jerk, run_trial
 
-DOWN = poses.mat_to_quat(np.diag([1.0, -1.0, -1.0]))  # gripper +z pointing down, closing along world ±y
+DOWN = quat.from_rotmat(np.diag([1.0, -1.0, -1.0]))  # gripper +z pointing down, closing along world ±y
 
 
 def _topdown(gripper, tip_height: float, dx=0.0, dy=0.0, yaw_deg=0.0, preshape=0) -> tuple[np.ndarray, dict]:
     """A top-down flange pose with the fingertips ``tip_height`` above the table."""
     p = gripper.preshapes[preshape]
     tip_depth = float(p.points_G[:, 2].max())
-    q = poses.quat_mul(poses.yaw_quat(math.radians(yaw_deg)), DOWN)
+    q = quat.multiply(quat.yaw(math.radians(yaw_deg)), DOWN)
     return np.array([dx, dy, tip_height + tip_depth, *q]), p.joints
 
 

@@ -9,8 +9,6 @@ import numpy as np
 
 from shapegrasp.errors import ConfigError, InputFileError
 from shapegrasp.io.clouds import UNITS, read_cloud, validate_cloud
-from shapegrasp.io.depth import PinholeIntrinsics, read_depth
-from shapegrasp.io.prepare import prepare
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,6 +33,8 @@ def _load(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray | None]:
     if args.intrinsics:
         if args.units != "m":
             raise ConfigError("--units applies to cloud files; a depth image's unit is depth_scale in the intrinsics JSON")
+        from shapegrasp.io.depth import PinholeIntrinsics, read_depth
+
         intr = PinholeIntrinsics.from_json(args.intrinsics)
         return validate_cloud(read_depth(path, intr), what=str(path)), intr.viewpoint
     if path.suffix.lower() == ".png":
@@ -43,9 +43,10 @@ def _load(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
+    points, viewpoint = _load(args)
+    from shapegrasp.io.prepare import prepare
     from shapegrasp.reports.plots import draw_cloud
 
-    points, viewpoint = _load(args)
     crop = None if args.crop is None else (args.crop[:3], args.crop[3:])
     pin = prepare(points, table=args.table, voxel=args.voxel, crop=crop, viewpoint=viewpoint)
     extent = points.max(axis=0) - points.min(axis=0)

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
-
-import torch
+from typing import TYPE_CHECKING
 
 from shapegrasp.errors import DeviceError
+
+if TYPE_CHECKING:
+    import torch
 
 
 def add_device(parser: argparse.ArgumentParser) -> None:
@@ -15,6 +17,8 @@ def add_device(parser: argparse.ArgumentParser) -> None:
 
 def resolve_device(name: str) -> torch.device:
     """The requested device, or a clear error when it is not available."""
+    import torch
+
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:

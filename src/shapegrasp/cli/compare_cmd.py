@@ -52,7 +52,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="report a method that cannot run (e.g. hybrid without a model) as not run instead of stopping",
     )
     c.add_argument("--reference", action="store_true", help="add the thesis's reported success rates to success.png")
-    c.add_argument("--execute-top", type=int, default=1, metavar="K", help="also execute ranks 2..K of every plan: top-1 vs best of the top K (default 1)")
+    c.add_argument(
+        "--execute-top",
+        type=int,
+        default=1,
+        metavar="K",
+        help="also execute ranks 2..K of every plan: top-1 vs best of the top K (default 1)",
+    )
     c.add_argument("--save-views", action="store_true", help="also save each trial's cloud (OUT/<method>/views/*.npz)")
     c.add_argument("--save-plans", action="store_true", help="also save each trial's grasps (OUT/<method>/plans/*.json)")
     c.add_argument("--no-progress", action="store_true", help="no progress bars")

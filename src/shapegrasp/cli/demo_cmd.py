@@ -31,12 +31,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from shapegrasp.reports import plots as viz
     from shapegrasp.data.bundled import bundled_view
     from shapegrasp.grippers import load_gripper
     from shapegrasp.io.prepare import prepare
-    from shapegrasp.planners import plan
     from shapegrasp.pipelines.eval import prepare_object
+    from shapegrasp.planners import plan
+    from shapegrasp.reports import plots as viz
     from shapegrasp.sim.scene import Scene
     from shapegrasp.sim.trial import run_trial
 
@@ -50,8 +50,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
     result = plan(inp, gripper, method=args.method, device=device, seed=args.seed)
     result.save(out / "grasps.json")
     table = points[points[:, 2] <= 0.002]
-    viz.draw_grasps(points[points[:, 2] > 0.002], result.grasps, gripper, out / "grasps.png", table=table, top=5,
-                    title=f"{args.method} on the bundled view of {meta['object']} ({gripper.name})")
+    viz.draw_grasps(
+        points[points[:, 2] > 0.002],
+        result.grasps,
+        gripper,
+        out / "grasps.png",
+        table=table,
+        top=5,
+        title=f"{args.method} on the bundled view of {meta['object']} ({gripper.name})",
+    )
     print(f"planned {len(result.grasps)} grasps with {args.method} in {result.timing['total']:.3f} s -> {out / 'grasps.json'}")
 
     obj, scale, _ = prepare_object(meta["object"], gripper)
@@ -81,7 +88,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     }
     (out / "report.json").write_text(dumps(report, indent=2))
     (out / "report.md").write_text(_markdown(report))
-    print(f"{report['succeeded']}/{report['executed']} executed grasps held; report: {out / 'report.md'} (pictures grasps.png, outcomes.png)")
+    print(
+        f"{report['succeeded']}/{report['executed']} executed grasps held; report: {out / 'report.md'} (pictures grasps.png, outcomes.png)"
+    )
     return 0
 
 

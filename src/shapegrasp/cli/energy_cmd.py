@@ -78,10 +78,10 @@ def cmd_datagen(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from shapegrasp.pipelines.dataset import PairConfig, load_views
     from shapegrasp.energy.model import EnergyModelConfig
-    from shapegrasp.pipelines.train import TrainConfig, train
     from shapegrasp.grippers import load_gripper
+    from shapegrasp.pipelines.dataset import PairConfig, load_views
+    from shapegrasp.pipelines.train import TrainConfig, train
 
     only = None
     if args.objects:
@@ -108,8 +108,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     n_grasps = sum(len(v.success) for v in views)
     n_pos = sum(int(v.success.sum()) for v in views)
-    summary = {"files": [str(p) for p in args.data], "views": len(views), "grasps": n_grasps, "successes": n_pos,
-               "objects": len({v.object for v in views}), "scheme": args.scheme}
+    summary = {
+        "files": [str(p) for p in args.data],
+        "views": len(views),
+        "grasps": n_grasps,
+        "successes": n_pos,
+        "objects": len({v.object for v in views}),
+        "scheme": args.scheme,
+    }
     model, history = train(views, gripper, cfg, args.out, device=resolve_device(args.device), data_summary=summary)
     last = history[-1]
     print(
@@ -123,14 +129,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_energy_map(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from shapegrasp.io.prepare import prepare
     from shapegrasp.pipelines.energy_map import energy_slice
     from shapegrasp.reports.plots import draw_energy_map
-    from shapegrasp.io.prepare import prepare
 
     if args.object:
         from shapegrasp.grippers import load_gripper
-        from shapegrasp.sim.camera import CameraConfig, render_depth
         from shapegrasp.pipelines.eval import prepare_object
+        from shapegrasp.sim.camera import CameraConfig, render_depth
         from shapegrasp.sim.scene import Scene
 
         g = load_gripper(args.gripper)
@@ -149,8 +155,15 @@ def cmd_energy_map(args: argparse.Namespace) -> int:
         points, viewpoint, title = bundled_cloud()
     inp = prepare(np.asarray(points), table=args.table, viewpoint=viewpoint)
     grid = energy_slice(
-        inp, args.gripper, model=args.model, height=args.height, extent=args.extent, resolution=args.resolution,
-        preshape=args.preshape, yaw_deg=args.yaw, device=resolve_device(args.device),
+        inp,
+        args.gripper,
+        model=args.model,
+        height=args.height,
+        extent=args.extent,
+        resolution=args.resolution,
+        preshape=args.preshape,
+        yaw_deg=args.yaw,
+        device=resolve_device(args.device),
     )
     draw_energy_map(inp, grid, args.png, title=f"energy, top-down slice: {title}")
     print(f"energy range {grid['energy'].min():.3f} .. {grid['energy'].max():.3f} at TCP height {grid['height']:.3f} m; wrote {args.png}")

@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 
-from shapegrasp.grippers import builtin_names, load_gripper
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("grippers", help="list the built-in grippers")
@@ -22,17 +20,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
+    from shapegrasp.grippers.cache import read_summary
+    from shapegrasp.grippers.description import builtin_names, load_description
+
     rows = []
     for name in builtin_names():
-        g = load_gripper(name)
-        rows.append(
-            {
-                "name": name,
-                "preshapes": [p.name for p in g.preshapes],
-                "max_opening_m": round(g.max_opening, 4),
-                "model": g.description.model,
-            }
-        )
+        # The summary of the cached build answers without torch or MuJoCo; a gripper not built yet
+        # is built now (once, a few seconds).
+        row = read_summary(load_description(name))
+        if row is None:
+            from shapegrasp.grippers.gripper import load_gripper
+
+            row = load_gripper(name).summary()
+        rows.append({k: row[k] for k in ("name", "preshapes", "max_opening_m", "model")})
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
@@ -42,6 +42,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
+    from shapegrasp.grippers.gripper import load_gripper
     from shapegrasp.reports.plots import draw_gripper
 
     g = load_gripper(args.name)

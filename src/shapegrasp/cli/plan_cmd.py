@@ -72,6 +72,11 @@ def load_input_cloud(args) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
+    # The input is read first: a missing or malformed file is answered before torch and MuJoCo load.
+    t0 = time.perf_counter()
+    points, camera = load_input_cloud(args)
+    t_read = time.perf_counter() - t0
+
     from shapegrasp.grippers import load_gripper
     from shapegrasp.io.prepare import prepare
     from shapegrasp.planners import plan
@@ -80,11 +85,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)
     gripper = load_gripper(args.gripper)
     t0 = time.perf_counter()
-    points, camera = load_input_cloud(args)
     viewpoint = np.asarray(args.viewpoint) if args.viewpoint else camera
     crop = (np.asarray(args.crop[:3]), np.asarray(args.crop[3:])) if args.crop else None
     inp = prepare(points, table=_table_arg(args.table), voxel=args.voxel, crop=crop, viewpoint=viewpoint, seed=args.seed)
-    t_prep = time.perf_counter() - t0
+    t_prep = t_read + time.perf_counter() - t0
     config = load_config(args.method, args.config) if args.config else None
     result = plan(inp, gripper, method=args.method, config=config, device=device, seed=args.seed, check_fit=not args.no_fit_check)
     result.timing = {"prepare": t_prep, **result.timing}
@@ -106,15 +110,22 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if args.png:
         import torch
 
-        from shapegrasp.reports import plots as viz
         from shapegrasp.geometry import transforms as tf
+        from shapegrasp.reports import plots as viz
 
         T = torch.as_tensor(inp.T_cloud_plan, dtype=torch.float64)
         obj = tf.transform_points(T, torch.as_tensor(inp.object_points)).numpy()
         table = None
         if inp.has_table:
             table = tf.transform_points(T, torch.as_tensor(inp.scene_points[inp.scene_points[:, 2] <= 0.002])).numpy()
-        viz.draw_grasps(obj, result.grasps, gripper, args.png, table=table, top=args.top,
-                        title=f"{result.method} on {Path(args.cloud).name} ({gripper.name})")
+        viz.draw_grasps(
+            obj,
+            result.grasps,
+            gripper,
+            args.png,
+            table=table,
+            top=args.top,
+            title=f"{result.method} on {Path(args.cloud).name} ({gripper.name})",
+        )
         print(f"wrote {args.png}")
     return 0

@@ -25,7 +25,7 @@ def _float_list(text: str) -> tuple[float, ...]:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from shapegrasp.data.objects import ALL_SPLITS
+    from shapegrasp.data.splits import ALL_SPLITS
 
     p = sub.add_parser("objects", help="list the object library (name, split, category, parts, size, mass)")
     p.add_argument("--split", choices=ALL_SPLITS, help="only this split (default: all)")
@@ -43,7 +43,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--index", type=int, default=None, help="execute the grasp with this rank (default 0)")
     g.add_argument("--all", action="store_true", help="execute every grasp in the file")
     e.add_argument("--scale", type=float, help="object scale (default: recorded, else the fit-to-gripper rule)")
-    e.add_argument("--rescale", action=argparse.BooleanOptionalAction, default=True, help="fit the object to the gripper when no scale is given (default: on)")
+    e.add_argument(
+        "--rescale",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fit the object to the gripper when no scale is given (default: on)",
+    )
     e.add_argument("--trajectory", help="save the hand/object poses and finger joints over time (npz)")
     e.add_argument("--out", help="result JSON (default: <grasps>_execute.json)")
     e.set_defaults(func=cmd_execute)
@@ -62,7 +67,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
     v.add_argument("--rescale", action=argparse.BooleanOptionalAction, default=True, help="scale objects to fit the gripper (default: on)")
     v.add_argument("--max-trials", type=int, default=None, help="stop after this many new trials (a rerun continues)")
-    v.add_argument("--execute-top", type=int, default=1, metavar="K", help="also execute ranks 2..K of every plan: top-1 vs best of the top K (default 1)")
+    v.add_argument(
+        "--execute-top",
+        type=int,
+        default=1,
+        metavar="K",
+        help="also execute ranks 2..K of every plan: top-1 vs best of the top K (default 1)",
+    )
     v.add_argument("--save-views", action="store_true", help="also save each trial's cloud (views/*.npz)")
     v.add_argument("--save-plans", action="store_true", help="also save each trial's grasps (plans/*.json, for execute)")
     v.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -144,6 +155,8 @@ def _contact_sheet(names: list[str], path: str) -> None:
 
 
 def cmd_execute(args: argparse.Namespace) -> int:
+    if not Path(args.grasps).is_file():  # answered before torch and MuJoCo load
+        raise InputFileError(f"grasp file not found: {args.grasps}")
     from shapegrasp.data.objects import fit_scale, load_object
     from shapegrasp.grippers import load_gripper
     from shapegrasp.planners.result import PlanResult

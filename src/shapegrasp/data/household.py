@@ -26,13 +26,14 @@ from __future__ import annotations
 import math
 import re
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Callable
 
 import numpy as np
 import trimesh
 
+from shapegrasp.data.splits import HOUSEHOLD_SPLITS
 from shapegrasp.errors import ObjectError
 
 __all__ = [
@@ -54,11 +55,6 @@ __all__ = [
 HOUSEHOLD_PREFIX = "household/"
 HOUSEHOLD_SEED = 20261215
 PER_CATEGORY = 20
-HOUSEHOLD_SPLITS: dict[str, tuple[int, int]] = {
-    "household-train": (0, 12),
-    "household-val": (12, 16),
-    "household-test": (16, 20),
-}
 _SECTIONS = 32  # polygon sides of round cross-sections (sagitta 0.2 mm at r = 4 cm)
 _ROUND = 1e-7  # m: vertices are rounded to this, so that a mesh (and its cache key) is reproducible
 
@@ -202,7 +198,9 @@ def _u(rng: np.random.Generator, lo: float, hi: float) -> float:
     return float(rng.uniform(lo, hi))
 
 
-def _handle(r_wall_top: float, r_wall_bot: float, z_lo: float, z_hi: float, reach: float, thick: float, width: float, azimuth: float) -> list[Solid]:
+def _handle(
+    r_wall_top: float, r_wall_bot: float, z_lo: float, z_hi: float, reach: float, thick: float, width: float, azimuth: float
+) -> list[Solid]:
     """A C-shaped handle on the outside of a wall: a half ellipse in the xz plane from ``z_lo`` to
     ``z_hi`` whose ends sink 2 mm into the wall, bulging ``reach`` beyond it, then turned by
     ``azimuth`` about z."""
@@ -246,8 +244,19 @@ def _mug(rng, i):
     az = _u(rng, 0.0, 2 * math.pi)
     handle = _handle(r_top, r_bot, z_lo, z_hi, reach, thick, width, az)
     rho = _u(rng, 2000.0, 2500.0)  # stoneware / porcelain
-    params = dict(diameter=D, height=H, wall=wall, base=base, taper=taper, handle_height=z_hi - z_lo, handle_reach=reach,
-                  handle_thickness=thick, handle_width=width, handle_azimuth=az, density=rho)
+    params = dict(
+        diameter=D,
+        height=H,
+        wall=wall,
+        base=base,
+        taper=taper,
+        handle_height=z_hi - z_lo,
+        handle_reach=reach,
+        handle_thickness=thick,
+        handle_width=width,
+        handle_azimuth=az,
+        density=rho,
+    )
     return [body, *handle], params, rho
 
 
@@ -348,7 +357,11 @@ def _book_flat(rng, i):
     t = _u(rng, 0.008, 0.03)
     az = _u(rng, 0.0, math.pi)
     rho = _u(rng, 550.0, 800.0)
-    return [_box((w, length, t), _rot_z(az) @ _translate(0, 0, t / 2))], dict(width=w, length=length, thickness=t, azimuth=az, density=rho), rho
+    return (
+        [_box((w, length, t), _rot_z(az) @ _translate(0, 0, t / 2))],
+        dict(width=w, length=length, thickness=t, azimuth=az, density=rho),
+        rho,
+    )
 
 
 def _marker(rng, i):
@@ -464,7 +477,11 @@ def _flat(rng, i):
     length = _u(rng, 0.08, 0.20)
     az = _u(rng, 0.0, math.pi)
     rho = _u(rng, 700.0, 2000.0)
-    return [_box((w, length, t), _rot_z(az) @ _translate(0, 0, t / 2))], dict(thickness=t, width=w, length=length, azimuth=az, density=rho), rho
+    return (
+        [_box((w, length, t), _rot_z(az) @ _translate(0, 0, t / 2))],
+        dict(thickness=t, width=w, length=length, azimuth=az, density=rho),
+        rho,
+    )
 
 
 def _pitcher(rng, i):
@@ -481,8 +498,17 @@ def _pitcher(rng, i):
     az = _u(rng, 0.0, 2 * math.pi)
     handle = _handle(r_top, r_bot, max(zc - h / 2, 0.015), min(zc + h / 2, H - 0.01), reach, thick, width, az)
     rho = _u(rng, 1000.0, 1400.0)  # plastic
-    params = dict(diameter=D, height=H, wall=wall, taper=taper, handle_height=h, handle_reach=reach, handle_thickness=thick,
-                  handle_azimuth=az, density=rho)
+    params = dict(
+        diameter=D,
+        height=H,
+        wall=wall,
+        taper=taper,
+        handle_height=h,
+        handle_reach=reach,
+        handle_thickness=thick,
+        handle_azimuth=az,
+        density=rho,
+    )
     return [body, *handle], params, rho
 
 
@@ -499,8 +525,17 @@ def _pan(rng, i):
     T = _rot_z(az) @ _translate(D / 2 - 0.004, 0, z) @ _rot_y(-tilt) @ _translate(hl / 2, 0, 0)
     handle = _box((hl, hw, ht), T, density=0.6)
     rho = 2700.0  # aluminium
-    params = dict(diameter=D, height=H, wall=wall, handle_length=hl, handle_width=hw, handle_thickness=ht, handle_tilt=tilt,
-                  handle_azimuth=az, density=rho)
+    params = dict(
+        diameter=D,
+        height=H,
+        wall=wall,
+        handle_length=hl,
+        handle_width=hw,
+        handle_thickness=ht,
+        handle_tilt=tilt,
+        handle_azimuth=az,
+        density=rho,
+    )
     return [body, handle], params, rho
 
 
@@ -525,22 +560,157 @@ _MASS_BY_KIND = {"hammer": (0.30, 0.55), "screwdriver": (0.05, 0.15), "spatula":
 CATEGORIES: dict[str, Category] = {
     c.name: c
     for c in (
-        Category("mug", "mug with a C handle, hollow; the body is often wider than a parallel hand opens", (0.10, 0.14), (0.074, 0.100), (0.08, 0.11), (0.20, 0.45), "handle, rim, body when it fits", _mug),
-        Category("cup", "tapered tumbler or cup, hollow, no handle", (0.064, 0.091), (0.064, 0.091), (0.08, 0.125), (0.03, 0.30), "body, rim", _cup),
-        Category("bowl", "round bowl, hollow, wider than the hand", (0.12, 0.20), (0.12, 0.20), (0.045, 0.09), (0.10, 0.60), "rim (one finger inside, one outside)", _bowl),
-        Category("plate", "deep plate lying flat, rim 1.5-3 cm high", (0.15, 0.23), (0.15, 0.23), (0.015, 0.03), (0.10, 0.45), "rim pinch", _plate),
-        Category("bottle", "bottle with shoulder, neck and cap, standing", (0.054, 0.08), (0.054, 0.08), (0.16, 0.26), (0.10, 0.80), "body, neck", _bottle),
+        Category(
+            "mug",
+            "mug with a C handle, hollow; the body is often wider than a parallel hand opens",
+            (0.10, 0.14),
+            (0.074, 0.100),
+            (0.08, 0.11),
+            (0.20, 0.45),
+            "handle, rim, body when it fits",
+            _mug,
+        ),
+        Category(
+            "cup",
+            "tapered tumbler or cup, hollow, no handle",
+            (0.064, 0.091),
+            (0.064, 0.091),
+            (0.08, 0.125),
+            (0.03, 0.30),
+            "body, rim",
+            _cup,
+        ),
+        Category(
+            "bowl",
+            "round bowl, hollow, wider than the hand",
+            (0.12, 0.20),
+            (0.12, 0.20),
+            (0.045, 0.09),
+            (0.10, 0.60),
+            "rim (one finger inside, one outside)",
+            _bowl,
+        ),
+        Category(
+            "plate",
+            "deep plate lying flat, rim 1.5-3 cm high",
+            (0.15, 0.23),
+            (0.15, 0.23),
+            (0.015, 0.03),
+            (0.10, 0.45),
+            "rim pinch",
+            _plate,
+        ),
+        Category(
+            "bottle",
+            "bottle with shoulder, neck and cap, standing",
+            (0.054, 0.08),
+            (0.054, 0.08),
+            (0.16, 0.26),
+            (0.10, 0.80),
+            "body, neck",
+            _bottle,
+        ),
         Category("can", "food or drink can, standing", (0.052, 0.075), (0.052, 0.075), (0.06, 0.13), (0.06, 0.45), "body", _can),
-        Category("box", "tea box to cereal box; its thickness (3-7.5 cm) is always horizontal", (0.06, 0.30), (0.03, 0.20), (0.03, 0.30), (0.01, 0.80), "across its thickness", _box_cat),
-        Category("book_standing", "book standing upright", (0.11, 0.205), (0.018, 0.05), (0.15, 0.25), (0.10, 1.10), "across its thickness, from the top", _book_standing),
-        Category("book_flat", "pocket book or notebook lying flat (5.5-7.5 cm wide)", (0.09, 0.16), (0.055, 0.075), (0.008, 0.03), (0.02, 0.40), "across its width, fingertips near the table", _book_flat),
-        Category("marker", "marker, pen or thin cylinder lying down", (0.10, 0.146), (0.009, 0.024), (0.009, 0.024), (0.003, 0.05), "fingertip pinch next to the table", _marker),
-        Category("tool", "hammer, screwdriver, spatula or pliers lying down", (0.12, 0.30), (0.02, 0.12), (0.009, 0.036), (0.03, 0.60), "handle", _tool),
-        Category("fruit", "apple, orange, lemon, pear or banana: irregular blobs", (0.05, 0.21), (0.04, 0.08), (0.03, 0.11), (0.02, 0.30), "body", _fruit),
-        Category("flat", "thin slab 2-6 mm: ruler, card, coaster, case", (0.08, 0.20), (0.025, 0.075), (0.002, 0.006), (0.001, 0.20), "fingertip pinch across its width", _flat),
-        Category("pitcher", "pitcher with a handle, hollow, wider than the hand", (0.14, 0.20), (0.10, 0.17), (0.15, 0.21), (0.20, 0.90), "handle, rim", _pitcher),
-        Category("pan", "saucepan with a long straight handle, wider than the hand", (0.26, 0.38), (0.138, 0.21), (0.06, 0.125), (0.25, 0.80), "handle, rim", _pan),
-        Category("bin", "open rectangular container, thin walls, wider than the hand", (0.15, 0.27), (0.11, 0.21), (0.05, 0.12), (0.05, 0.60), "wall (rim)", _bin),
+        Category(
+            "box",
+            "tea box to cereal box; its thickness (3-7.5 cm) is always horizontal",
+            (0.06, 0.30),
+            (0.03, 0.20),
+            (0.03, 0.30),
+            (0.01, 0.80),
+            "across its thickness",
+            _box_cat,
+        ),
+        Category(
+            "book_standing",
+            "book standing upright",
+            (0.11, 0.205),
+            (0.018, 0.05),
+            (0.15, 0.25),
+            (0.10, 1.10),
+            "across its thickness, from the top",
+            _book_standing,
+        ),
+        Category(
+            "book_flat",
+            "pocket book or notebook lying flat (5.5-7.5 cm wide)",
+            (0.09, 0.16),
+            (0.055, 0.075),
+            (0.008, 0.03),
+            (0.02, 0.40),
+            "across its width, fingertips near the table",
+            _book_flat,
+        ),
+        Category(
+            "marker",
+            "marker, pen or thin cylinder lying down",
+            (0.10, 0.146),
+            (0.009, 0.024),
+            (0.009, 0.024),
+            (0.003, 0.05),
+            "fingertip pinch next to the table",
+            _marker,
+        ),
+        Category(
+            "tool",
+            "hammer, screwdriver, spatula or pliers lying down",
+            (0.12, 0.30),
+            (0.02, 0.12),
+            (0.009, 0.036),
+            (0.03, 0.60),
+            "handle",
+            _tool,
+        ),
+        Category(
+            "fruit",
+            "apple, orange, lemon, pear or banana: irregular blobs",
+            (0.05, 0.21),
+            (0.04, 0.08),
+            (0.03, 0.11),
+            (0.02, 0.30),
+            "body",
+            _fruit,
+        ),
+        Category(
+            "flat",
+            "thin slab 2-6 mm: ruler, card, coaster, case",
+            (0.08, 0.20),
+            (0.025, 0.075),
+            (0.002, 0.006),
+            (0.001, 0.20),
+            "fingertip pinch across its width",
+            _flat,
+        ),
+        Category(
+            "pitcher",
+            "pitcher with a handle, hollow, wider than the hand",
+            (0.14, 0.20),
+            (0.10, 0.17),
+            (0.15, 0.21),
+            (0.20, 0.90),
+            "handle, rim",
+            _pitcher,
+        ),
+        Category(
+            "pan",
+            "saucepan with a long straight handle, wider than the hand",
+            (0.26, 0.38),
+            (0.138, 0.21),
+            (0.06, 0.125),
+            (0.25, 0.80),
+            "handle, rim",
+            _pan,
+        ),
+        Category(
+            "bin",
+            "open rectangular container, thin walls, wider than the hand",
+            (0.15, 0.27),
+            (0.11, 0.21),
+            (0.05, 0.12),
+            (0.05, 0.60),
+            "wall (rim)",
+            _bin,
+        ),
     )
 }
 

@@ -37,16 +37,18 @@ import math
 import os
 import re
 import xml.etree.ElementTree as ET
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 import trimesh
 
 from shapegrasp.data import household
+from shapegrasp.data.splits import ALL_SPLITS, SPLITS
 from shapegrasp.errors import ObjectError
+from shapegrasp.geometry import transforms as tf
 from shapegrasp.paths import cache_dir
 
 __all__ = [
@@ -69,8 +71,6 @@ __all__ = [
 ]
 
 RANDOM_PREFIX = "random_urdfs/"
-SPLITS: dict[str, tuple[int, int]] = {"train": (0, 600), "val": (600, 800), "test": (800, 1000)}  # [lo, hi) indices
-ALL_SPLITS = tuple(SPLITS) + tuple(household.HOUSEHOLD_SPLITS)  # every split name a command accepts
 DEFAULT_DENSITY = 400.0  # kg/m³ for meshes without a URDF mass (hollow plastic / light wood)
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off")
 
@@ -98,9 +98,7 @@ NAMED_OBJECTS: dict[str, NamedObject] = {
     "torus": NamedObject(
         "torus/torus_textured.obj", scale=0.06, rpy=(_HALF_PI, 0.0, 0.0), note="bare 1.5 m mesh scaled to a 9 cm ring, lying flat; CoACD"
     ),
-    "soccerball": NamedObject(
-        "soccerball.urdf", scale=0.12, mass=0.1, note="URDF: 1 m sphere of 10 kg; scaled to a 12 cm ball of 0.1 kg"
-    ),
+    "soccerball": NamedObject("soccerball.urdf", scale=0.12, mass=0.1, note="URDF: 1 m sphere of 10 kg; scaled to a 12 cm ball of 0.1 kg"),
     "lego": NamedObject("lego/lego.urdf", note="collision box 3.2 x 2.3 x 3.2 cm"),
     "jenga": NamedObject("jenga/jenga.urdf", note="collision box 15 x 5 x 3 cm"),
     "cube": NamedObject("cube_small.urdf", note="collision box 5 cm"),
@@ -150,7 +148,7 @@ class ObjectPart:
         """The part moved by the rigid 4x4 transform ``T``."""
         m = self.mesh.copy()
         m.apply_transform(T)
-        P = T @ _pose_to_matrix(np.asarray(self.pose))
+        P = T @ tf.pose_to_matrix(np.asarray(self.pose, dtype=np.float64))
         return ObjectPart(self.kind, m, self.size, tuple(_matrix_to_pose(P)), self.density)
 
 
@@ -339,18 +337,6 @@ def _rpy_to_matrix(rpy) -> np.ndarray:
     return Rz @ Ry @ Rx  # URDF convention: fixed axes x, then y, then z
 
 
-def _pose_to_matrix(pose: np.ndarray) -> np.ndarray:
-    w, x, y, z = pose[3:]
-    T = np.eye(4)
-    T[:3, :3] = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ]
-    T[:3, 3] = pose[:3]
-    return T
-
-
 def _matrix_to_pose(T: np.ndarray) -> np.ndarray:
     q = trimesh.transformations.quaternion_from_matrix(T)  # wxyz
     if q[0] < 0:
@@ -514,7 +500,7 @@ def coacd_pieces(
     except Exception as e:
         raise ObjectError(f"convex decomposition (CoACD) of {path} failed: {_first_line(e)}") from None
     parts = []
-    for v, f in result:
+    for v, _faces in result:
         hull = _hull(np.asarray(v, dtype=np.float64))
         if hull is not None:
             parts.append(hull)

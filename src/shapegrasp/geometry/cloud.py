@@ -7,9 +7,7 @@ import numpy as np
 __all__ = ["voxel_downsample", "crop_box", "farthest_point_indices"]
 
 
-def voxel_downsample(
-    points: np.ndarray, voxel: float, normals: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray | None]:
+def voxel_downsample(points: np.ndarray, voxel: float, normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """Average the points (and normals) that fall in each cubic voxel of edge ``voxel`` metres.
 
     Deterministic: voxels come out sorted by their integer coordinates.

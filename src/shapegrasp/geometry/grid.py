@@ -78,9 +78,7 @@ def trilinear(
     """
     B, M, _ = points.shape
     g = _normalized(spec, points).reshape(B, M, 1, 1, 3)  # grid_sample wants (x, y, z) order
-    out = F.grid_sample(
-        values.unsqueeze(1).to(points.dtype), g, mode="bilinear", padding_mode="border", align_corners=True
-    ).reshape(B, M)
+    out = F.grid_sample(values.unsqueeze(1).to(points.dtype), g, mode="bilinear", padding_mode="border", align_corners=True).reshape(B, M)
     if outside_grows:
         lo = torch.as_tensor(spec.origin, dtype=points.dtype, device=points.device)
         hi = torch.as_tensor(spec.upper, dtype=points.dtype, device=points.device)

@@ -158,9 +158,7 @@ def to_axis_angle(q: Array) -> tuple[Array, Array]:
     return axis, angle
 
 
-def random_unit(
-    *batch: int, generator: torch.Generator | None = None, dtype=torch.float32, device=None
-) -> Float[Tensor, "... 4"]:
+def random_unit(*batch: int, generator: torch.Generator | None = None, dtype=torch.float32, device=None) -> Float[Tensor, "... 4"]:
     """Uniformly distributed rotations (Shoemake's method), shape ``(*batch, 4)``."""
     u = torch.rand(*batch, 3, generator=generator, dtype=dtype, device=device)
     u1, u2, u3 = u.unbind(-1)

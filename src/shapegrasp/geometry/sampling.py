@@ -65,9 +65,7 @@ def fibonacci_quarter_sphere(
     return torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], dim=-1).to(dtype)
 
 
-def look_at_rotation(
-    approach: Float[Tensor, "... 3"], roll: Float[Tensor, "..."] | None = None
-) -> Float[Tensor, "... 4"]:
+def look_at_rotation(approach: Float[Tensor, "... 3"], roll: Float[Tensor, "..."] | None = None) -> Float[Tensor, "... 4"]:
     """Rotations whose +z axis is ``approach`` (normalised) and whose +y axis is horizontal.
 
     ``roll`` (radians) then turns the frame about its own z axis. For a vertical approach, where
@@ -96,7 +94,7 @@ def approach_poses(
     center: Float[Tensor, "3"],
     radius: float,
     tcp_offset: float,
-    roll: Float[Tensor, "n"] | None = None,
+    roll: Float[Tensor, " n"] | None = None,
 ) -> Float[Tensor, "n 7"]:
     """Flange poses on a sphere around ``center``, approaching it.
 
@@ -112,9 +110,7 @@ def approach_poses(
     return torch.cat([t, q], dim=-1)
 
 
-def top_down_poses(
-    k: int, center: Float[Tensor, "3"], radius: float, tcp_offset: float, dtype=torch.float32
-) -> Float[Tensor, "k 7"]:
+def top_down_poses(k: int, center: Float[Tensor, "3"], radius: float, tcp_offset: float, dtype=torch.float32) -> Float[Tensor, "k 7"]:
     """``k`` poses straight above ``center`` approaching downwards, yaws spread over 180°."""
     dirs = torch.zeros(k, 3, dtype=dtype, device=center.device)
     dirs[:, 2] = 1.0

@@ -44,9 +44,7 @@ def make_pose(t: Float[Tensor, "... 3"], q: Float[Tensor, "... 4"]) -> Float[Ten
 
 def identity_pose(*batch: int, dtype=torch.float32, device=None) -> Float[Tensor, "... 7"]:
     """Identity poses of shape ``(*batch, 7)``."""
-    return torch.cat(
-        [torch.zeros(*batch, 3, dtype=dtype, device=device), quat.identity(*batch, dtype=dtype, device=device)], dim=-1
-    )
+    return torch.cat([torch.zeros(*batch, 3, dtype=dtype, device=device), quat.identity(*batch, dtype=dtype, device=device)], dim=-1)
 
 
 def pose_to_matrix(pose: Array) -> Array:

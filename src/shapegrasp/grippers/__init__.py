@@ -1,14 +1,15 @@
 """Grippers: descriptions, MuJoCo models, preshapes, surface clouds and SDFs."""
 
-from shapegrasp.grippers.description import GripperDescription, builtin_names, load_description
-from shapegrasp.grippers.gripper import Gripper, GripperTensors, Preshape, load_gripper
+from shapegrasp._lazy import lazy_exports
 
-__all__ = [
-    "Gripper",
-    "GripperDescription",
-    "GripperTensors",
-    "Preshape",
-    "builtin_names",
-    "load_description",
-    "load_gripper",
-]
+_EXPORTS = {
+    "GripperDescription": "description",
+    "builtin_names": "description",
+    "load_description": "description",
+    "Gripper": "gripper",
+    "GripperTensors": "gripper",
+    "Preshape": "gripper",
+    "load_gripper": "gripper",
+}
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -100,7 +100,9 @@ class GripperDescription:
     sdf_margin: float = 0.02  # SDF grid margin around the hand, m
     max_opening: float | None = None  # largest object width the hand can enclose, m (None: derived)
     friction: float = 1.0  # sliding friction coefficient of the finger pads in simulation
-    ranking: dict[str, float] = field(default_factory=dict)  # the planners' ranking weights fitted for this hand (w_* of RankingConfig); none: the reference weights
+    ranking: dict[str, float] = field(
+        default_factory=dict
+    )  # the planners' ranking weights fitted for this hand (w_* of RankingConfig); none: the reference weights
     source: str | None = field(default=None, compare=False)  # file the description came from
 
     def __post_init__(self) -> None:
@@ -122,9 +124,7 @@ class GripperDescription:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d.pop("source")
-        d["preshapes"] = [
-            {k: v for k, v in asdict(p).items() if v is not None} for p in self.preshapes
-        ]
+        d["preshapes"] = [{k: v for k, v in asdict(p).items() if v is not None} for p in self.preshapes]
         return d
 
     def cache_key(self) -> str:

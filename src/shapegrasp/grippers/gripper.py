@@ -27,16 +27,17 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from shapegrasp.errors import GripperError
-from shapegrasp.paths import cache_dir
+from shapegrasp.geometry import quaternion as quat
+from shapegrasp.geometry import transforms as tf
 from shapegrasp.geometry.cloud import farthest_point_indices, voxel_downsample
 from shapegrasp.geometry.grid import GridSpec, trilinear
+from shapegrasp.grippers.cache import BUILD_VERSION, arrays_path, build_key, read_summary, write_summary
 from shapegrasp.grippers.description import GripperDescription, load_description
 from shapegrasp.grippers.model import PREFIX, GeomPart, hand_model, joint_qpos, preshape_parts
 from shapegrasp.grippers.sdf import compose_preshape_sdf, hull_planes, part_sdf_grid, segment_hits_hull
 
 __all__ = ["Preshape", "Gripper", "GripperTensors", "load_gripper"]
 
-BUILD_VERSION = 7  # bump when the derived data changes meaning
 SWEEP_FRACTIONS = (0.25, 0.5, 0.75, 1.0)  # of the way from a preshape to closed, where the closing hand is posed
 # Distances are exact (up to trilinear interpolation) within this band around each part; farther
 # out a part's grid reads its border value plus the distance to the grid box, an overestimate that
@@ -60,7 +61,9 @@ class Preshape:
     hull_points: np.ndarray  # (Nh, 3) vertices of the convex hull of G (extreme points)
     sdf: np.ndarray  # (nz, ny, nx) float32 on Gripper.sdf_grid
     part_poses: dict[str, np.ndarray] = field(default_factory=dict)  # geom name -> T_grip_part (7,)
-    sweep_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (Nw, 3) hull vertices of the hand closing from here (SWEEP_FRACTIONS)
+    sweep_points: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, 3))
+    )  # (Nw, 3) hull vertices of the hand closing from here (SWEEP_FRACTIONS)
 
 
 @dataclass
@@ -122,6 +125,15 @@ class Gripper:
             return float(self.description.max_opening)
         return float(max(_free_width(p, self.sdf_grid) for p in self.preshapes))
 
+    def summary(self) -> dict:
+        """Name, preshapes, opening and model: what ``shapegrasp grippers`` lists."""
+        return {
+            "name": self.name,
+            "preshapes": [p.name for p in self.preshapes],
+            "max_opening_m": round(self.max_opening, 4),
+            "model": self.description.model,
+        }
+
     def tensors(
         self, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32, max_inner: int | None = None
     ) -> GripperTensors:
@@ -167,9 +179,7 @@ def _free_width(p: Preshape, spec: GridSpec) -> float:
 
 def _stack(g: Gripper, device: torch.device, dtype: torch.dtype, max_inner: int | None = None) -> GripperTensors:
     P = len(g.preshapes)
-    keep = [
-        farthest_point_indices(p.points_S, max_inner) if max_inner else np.arange(len(p.points_S)) for p in g.preshapes
-    ]
+    keep = [farthest_point_indices(p.points_S, max_inner) if max_inner else np.arange(len(p.points_S)) for p in g.preshapes]
 
     def pad(arrs: list[np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
         n = max(len(a) for a in arrs)
@@ -208,29 +218,13 @@ def _remap_nn(g: Gripper, keep: list[np.ndarray]) -> np.ndarray:
     if all(len(k) == len(p.points_S) for k, p in zip(keep, g.preshapes)):
         return out
     centers = g.nn_grid.cell_centers().reshape(-1, 3).numpy()
-    return np.stack(
-        [cKDTree(p.points_S[k]).query(centers)[1].reshape(g.nn_grid.shape[::-1]) for p, k in zip(g.preshapes, keep)]
-    ).astype(np.int64)
+    return np.stack([cKDTree(p.points_S[k]).query(centers)[1].reshape(g.nn_grid.shape[::-1]) for p, k in zip(g.preshapes, keep)]).astype(
+        np.int64
+    )
 
 
 # ---------------------------------------------------------------------------------------------
 # building
-
-
-def _transform_np(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    w, x, y, z = pose[3:]
-    R = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-    return pts @ R.T + pose[:3]
-
-
-def _rotate_np(pose: np.ndarray, vecs: np.ndarray) -> np.ndarray:
-    return _transform_np(np.concatenate([np.zeros(3), pose[3:]]), vecs)
 
 
 def _surface(parts: list[GeomPart], voxel: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -240,23 +234,17 @@ def _surface(parts: list[GeomPart], voxel: float, seed: int) -> tuple[np.ndarray
     for k, part in enumerate(parts):
         count = int(np.ceil(part.hull.area / (voxel * voxel) * 6)) + 16
         p, fi = trimesh.sample.sample_surface(part.hull, count, seed=int(rng.integers(1 << 31)))
-        pts.append(_transform_np(part.pose, np.asarray(p)))
-        nrm.append(_rotate_np(part.pose, np.asarray(part.hull.face_normals[fi])))
+        pts.append(tf.transform_points(part.pose, np.asarray(p)))
+        nrm.append(np.asarray(part.hull.face_normals[fi]) @ quat.to_rotmat(part.pose[3:]).T)
         owner.append(np.full(len(p), k))
     P, N, O = np.concatenate(pts), np.concatenate(nrm), np.concatenate(owner)
     keep = np.ones(len(P), dtype=bool)
     for k, part in enumerate(parts):
         n, d = hull_planes(part.hull)
-        local = _transform_np(_inverse_pose(part.pose), P)
+        local = tf.inverse_transform_points(part.pose, P)
         inside = (local @ n.T - d).max(axis=1) < -0.5e-3
         keep &= ~(inside & (O != k))
     return voxel_downsample(P[keep], voxel, N[keep])
-
-
-def _inverse_pose(pose: np.ndarray) -> np.ndarray:
-    qinv = np.array([pose[3], -pose[4], -pose[5], -pose[6]])
-    t = -_rotate_np(np.concatenate([np.zeros(3), qinv]), pose[None, :3])[0]
-    return np.concatenate([t, qinv])
 
 
 def _inner_surface(
@@ -268,11 +256,11 @@ def _inner_surface(
     facing = np.einsum("ij,ij->i", nrm, to_c) > cos_min * dist
     mask = facing & (dist <= max_dist)
     for part in parts:
-        local_c = _transform_np(_inverse_pose(part.pose), center[None])[0]
+        local_c = tf.inverse_transform_points(part.pose, center[None])[0]
         n, d = hull_planes(part.hull)
         if (local_c @ n.T - d).max() < 0:
             raise GripperError(f"grasp centre {center.tolist()} lies inside part {part.name!r}")
-        local_p = _transform_np(_inverse_pose(part.pose), pts[mask])
+        local_p = tf.inverse_transform_points(part.pose, pts[mask])
         hit = segment_hits_hull(part.hull, local_c, local_p, stop_before=1.5e-3)
         idx = np.nonzero(mask)[0]
         mask[idx[hit]] = False
@@ -295,7 +283,7 @@ def _closing_sweep(model, desc: GripperDescription, joints: dict[str, float]) ->
             start = joints.get(j, float(model.qpos0[model.jnt_qposadr[jid]]))
             q[j] = float(np.clip(start + f * (target - start), lo, hi))
         parts = preshape_parts(model, joint_qpos(model, desc, q))
-        out.append(np.concatenate([_transform_np(pt.pose, np.asarray(pt.hull.vertices)) for pt in parts]))
+        out.append(np.concatenate([tf.transform_points(pt.pose, np.asarray(pt.hull.vertices)) for pt in parts]))
     # the lowest point of a posed hand is a vertex of this hull, whatever the pose
     return np.asarray(trimesh.convex.convex_hull(np.concatenate(out)).vertices)
 
@@ -328,7 +316,7 @@ def _build(desc: GripperDescription) -> Gripper:
         S, nS = Sd[mask], nSd[mask]
         # extreme points of the hand: the hull of the parts' own hull vertices (exact, and far
         # fewer than the hull of the sampled cloud)
-        part_verts = np.concatenate([_transform_np(pt.pose, np.asarray(pt.hull.vertices)) for pt in parts])
+        part_verts = np.concatenate([tf.transform_points(pt.pose, np.asarray(pt.hull.vertices)) for pt in parts])
         hull_pts = np.asarray(trimesh.convex.convex_hull(part_verts).vertices)
         sweep = _closing_sweep(model, desc, spec_p.joints)
         pres.append(
@@ -356,9 +344,7 @@ def _build(desc: GripperDescription) -> Gripper:
     # Nearest inner-surface point for the collision gradient: a coarser grid is plenty.
     nn_grid = GridSpec.around(allp.min(0), allp.max(0), 2 * desc.sdf_voxel, desc.sdf_margin)
     centers = nn_grid.cell_centers().reshape(-1, 3).numpy()
-    nn = np.stack(
-        [cKDTree(p.points_S).query(centers)[1].reshape(nn_grid.shape[::-1]).astype(np.int32) for p in pres]
-    )
+    nn = np.stack([cKDTree(p.points_S).query(centers)[1].reshape(nn_grid.shape[::-1]).astype(np.int32) for p in pres])
     return Gripper(desc, pres, sdf_grid, nn_grid, nn, build_seconds=time.perf_counter() - t0)
 
 
@@ -424,10 +410,10 @@ def load_gripper(name_or_desc: str | Path | GripperDescription, use_cache: bool 
     Derived data is read from the on-disk cache when present, else built (a few seconds) and cached.
     """
     desc = name_or_desc if isinstance(name_or_desc, GripperDescription) else load_description(name_or_desc)
-    key = f"{desc.name}-{desc.cache_key()}-v{BUILD_VERSION}"
+    key = build_key(desc)
     if use_cache and key in _MEMO:
         return _MEMO[key]
-    path = cache_dir() / "grippers" / f"{key}.npz"
+    path = arrays_path(desc)
     g = _load(desc, path) if use_cache and path.is_file() else None
     if g is None:
         g = _build(desc)
@@ -438,4 +424,6 @@ def load_gripper(name_or_desc: str | Path | GripperDescription, use_cache: bool 
                 pass  # a read-only cache is not an error; the gripper is still usable
     if use_cache:
         _MEMO[key] = g
+        if read_summary(desc) is None:
+            write_summary(desc, g.summary())
     return g

@@ -34,10 +34,7 @@ def _load_source_spec(path: Path) -> mujoco.MjSpec:
             # MuJoCo does not resolve ROS "package://" URIs; meshes of a self-contained URDF sit
             # relative to the file, so strip the scheme and point meshdir at the URDF's folder.
             text = text.replace("package://", "")
-            compiler = (
-                f'<mujoco><compiler meshdir="{path.parent}" fusestatic="false" '
-                f'discardvisual="true" strippath="false"/></mujoco>'
-            )
+            compiler = f'<mujoco><compiler meshdir="{path.parent}" fusestatic="false" discardvisual="true" strippath="false"/></mujoco>'
             text = re.sub(r"</robot>\s*$", compiler + "</robot>", text.strip())
             spec = mujoco.MjSpec.from_string(text)
         else:
@@ -89,7 +86,7 @@ def hand_spec(desc: GripperDescription, actuators: bool = True) -> mujoco.MjSpec
         if mesh.name not in used:
             spec.delete(mesh)
 
-    joint_names = {j.name[len(PREFIX):] for j in spec.joints}
+    joint_names = {j.name[len(PREFIX) :] for j in spec.joints}
     # URDF mimic joints arrive as joint equalities (attach carries them); add the description's.
     existing = {eq.name1 for eq in spec.equalities if eq.type == mujoco.mjtEq.mjEQ_JOINT}
     for c in desc.couplings:
@@ -149,7 +146,7 @@ def joint_qpos(model: mujoco.MjModel, desc: GripperDescription, joints: dict[str
             j2 = model.joint(int(model.eq_obj2id[i])).name
             source_couplings.append((j1, j2, model.eq_data[i][0], model.eq_data[i][1]))
     for j1, j2, off, ratio in source_couplings:
-        j1, j2 = j1[len(PREFIX):], j2[len(PREFIX):]
+        j1, j2 = j1[len(PREFIX) :], j2[len(PREFIX) :]
         if j1 not in values and j2 in values:
             values[j1] = off + ratio * values[j2]
     for name, v in values.items():

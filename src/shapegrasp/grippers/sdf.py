@@ -65,9 +65,7 @@ def part_sdf_grid(hull: trimesh.Trimesh, voxel: float, margin: float) -> PartSDF
     return PartSDF(spec, vals)
 
 
-def compose_preshape_sdf(
-    parts: list[tuple[PartSDF, np.ndarray]], spec: GridSpec, chunk: int = 262144
-) -> np.ndarray:
+def compose_preshape_sdf(parts: list[tuple[PartSDF, np.ndarray]], spec: GridSpec, chunk: int = 262144) -> np.ndarray:
     """Minimum over parts of each part's SDF, sampled on the preshape grid ``spec``.
 
     Args:
@@ -91,9 +89,7 @@ def compose_preshape_sdf(
     return out.reshape(spec.shape[2], spec.shape[1], spec.shape[0]).numpy().astype(np.float32)
 
 
-def segment_hits_hull(
-    hull: trimesh.Trimesh, start: np.ndarray, ends: np.ndarray, stop_before: float = 1e-3
-) -> np.ndarray:
+def segment_hits_hull(hull: trimesh.Trimesh, start: np.ndarray, ends: np.ndarray, stop_before: float = 1e-3) -> np.ndarray:
     """Whether the segments ``start -> ends[i]`` pass through a convex hull before their end.
 
     Cyrus–Beck clipping against the face planes, vectorised over segments. The last

@@ -4,17 +4,17 @@ planners' inputs (object cloud R, object+table cloud C, CoM, planning frame). Se
 ``prepare`` is imported from its module, ``from shapegrasp.io.prepare import prepare``: re-exporting it
 here would hide the module ``shapegrasp.io.prepare`` behind the function of the same name."""
 
-from shapegrasp.io.clouds import MIN_POINTS, read_cloud, validate_cloud, write_cloud
-from shapegrasp.io.depth import PinholeIntrinsics, depth_to_cloud, read_depth
-from shapegrasp.io.prepare import PlanningInput
+from shapegrasp._lazy import lazy_exports
 
-__all__ = [
-    "MIN_POINTS",
-    "read_cloud",
-    "write_cloud",
-    "validate_cloud",
-    "PinholeIntrinsics",
-    "depth_to_cloud",
-    "read_depth",
-    "PlanningInput",
-]
+_EXPORTS = {
+    "MIN_POINTS": "clouds",
+    "read_cloud": "clouds",
+    "validate_cloud": "clouds",
+    "write_cloud": "clouds",
+    "PinholeIntrinsics": "depth",
+    "depth_to_cloud": "depth",
+    "read_depth": "depth",
+    "PlanningInput": "prepare",
+}
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

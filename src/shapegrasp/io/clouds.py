@@ -169,7 +169,7 @@ _PLY_TYPES = {
 
 def _split_header(data: bytes, end_marker: bytes, path: Path, fmt: str) -> tuple[list[str], int]:
     """Header lines (decoded) and the offset of the first body byte after the ``end_marker`` line."""
-    m = re.search(end_marker + rb"[^\n]*\n", data[:1 << 16])
+    m = re.search(end_marker + rb"[^\n]*\n", data[: 1 << 16])
     if m is None:
         raise _fail(path, f"malformed {fmt} header (no {end_marker.decode().strip()!r} line)")
     header = data[: m.start()].decode("ascii", errors="replace")  # comments may hold any bytes
@@ -268,12 +268,12 @@ _PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("
 
 
 def _read_pcd(data: bytes, path: Path) -> np.ndarray:
-    m = re.search(rb"^DATA[ \t]+(\S+)[^\n]*\n", data[:1 << 16], flags=re.MULTILINE)
+    m = re.search(rb"^DATA[ \t]+(\S+)[^\n]*\n", data[: 1 << 16], flags=re.MULTILINE)
     if m is None:
         raise _fail(path, "malformed PCD header (no DATA line)")
     header_text = data[: m.start()].decode("ascii", errors="replace")
     mode = m.group(1).decode("ascii", "replace").lower()
-    body = data[m.end():]
+    body = data[m.end() :]
     header: dict[str, list[str]] = {}
     for ln in header_text.splitlines():
         ln = ln.split("#", 1)[0].strip()

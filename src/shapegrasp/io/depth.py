@@ -18,7 +18,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from shapegrasp.errors import CloudError, InputFileError
 from shapegrasp.geometry import quaternion as quat
@@ -138,13 +137,7 @@ class PinholeIntrinsics:
         return path
 
 
-def _rotmat(q_wxyz) -> np.ndarray:
-    return quat.to_rotmat(torch.as_tensor(q_wxyz, dtype=torch.float64)).numpy()
-
-
-def depth_to_cloud(
-    depth: np.ndarray, intrinsics: PinholeIntrinsics, max_depth: float | None = None
-) -> np.ndarray:
+def depth_to_cloud(depth: np.ndarray, intrinsics: PinholeIntrinsics, max_depth: float | None = None) -> np.ndarray:
     """Back-project a depth image (metres) to points in the OpenCV camera frame.
 
     Args:
@@ -161,8 +154,7 @@ def depth_to_cloud(
         raise CloudError(f"depth image must be 2-D (H, W), got shape {tuple(depth.shape)}")
     if depth.shape != (intrinsics.height, intrinsics.width):
         raise CloudError(
-            f"depth image is {depth.shape[1]}x{depth.shape[0]} (WxH) but the intrinsics say "
-            f"{intrinsics.width}x{intrinsics.height}"
+            f"depth image is {depth.shape[1]}x{depth.shape[0]} (WxH) but the intrinsics say {intrinsics.width}x{intrinsics.height}"
         )
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(depth) & (depth > 0)  # (H, W)
@@ -206,9 +198,7 @@ def read_depth_image(path: str | Path, depth_scale: float | None = None) -> np.n
     return raw.astype(np.float64) * scale
 
 
-def read_depth(
-    depth_path: str | Path, intrinsics_path: str | Path | PinholeIntrinsics, max_depth: float | None = None
-) -> np.ndarray:
+def read_depth(depth_path: str | Path, intrinsics_path: str | Path | PinholeIntrinsics, max_depth: float | None = None) -> np.ndarray:
     """Read a depth image and its intrinsics and return the cloud ``(N, 3)`` in metres.
 
     The cloud is in the camera frame (OpenCV), or in the world frame when the intrinsics carry
@@ -219,14 +209,12 @@ def read_depth(
     depth = read_depth_image(depth_path, intr.depth_scale)
     if depth.shape != (intr.height, intr.width):
         src = intrinsics_path if not isinstance(intrinsics_path, PinholeIntrinsics) else "the intrinsics"
-        raise InputFileError(
-            f"{depth_path}: image is {depth.shape[1]}x{depth.shape[0]} (WxH) but {src} says {intr.width}x{intr.height}"
-        )
+        raise InputFileError(f"{depth_path}: image is {depth.shape[1]}x{depth.shape[0]} (WxH) but {src} says {intr.width}x{intr.height}")
     points_cam = depth_to_cloud(depth, intr, max_depth=max_depth)  # (N, 3)
     if intr.T_world_camera is None:
         return points_cam
-    T = np.asarray(intr.T_world_camera)
-    return points_cam @ _rotmat(T[3:]).T + T[:3]
+    T = np.asarray(intr.T_world_camera, dtype=np.float64)
+    return points_cam @ quat.to_rotmat(T[3:]).T + T[:3]
 
 
 def write_depth(path: str | Path, depth_m: np.ndarray, depth_scale: float | None = None) -> Path:

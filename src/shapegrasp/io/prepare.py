@@ -163,9 +163,7 @@ def _coarsen(points: np.ndarray, budget: int, voxel: float, rng: np.random.Gener
     return _subsample(out, budget, rng), cell
 
 
-def _build_scene(
-    obj: np.ndarray, table: np.ndarray, max_points: int, voxel: float, rng: np.random.Generator
-) -> np.ndarray:
+def _build_scene(obj: np.ndarray, table: np.ndarray, max_points: int, voxel: float, rng: np.random.Generator) -> np.ndarray:
     """C: the object (all of it that fits in three quarters of the budget), the table within
     :data:`TABLE_MARGIN` of the object's footprint on the finest grid that fits, then the rest of
     the table on the same grid as room allows. All in the planning frame, table top at z = 0."""
@@ -284,9 +282,7 @@ def prepare(
         split = split_table(vox, plane=(np.array([0.0, 0.0, 1.0]), 0.0), orient=False, cluster_radius=cluster_radius)
         obj = vox[split.object_mask]
         if len(obj) < MIN_OBJECT_POINTS:
-            raise CloudError(
-                f"only {len(obj)} points ({voxel * 1000:g} mm voxels) above the table; is the object cropped out?"
-            )
+            raise CloudError(f"only {len(obj)} points ({voxel * 1000:g} mm voxels) above the table; is the object cropped out?")
         # The planning frame: the same axes, its origin under the object's centroid.
         shift = np.array([obj[:, 0].mean(), obj[:, 1].mean(), 0.0])
         origin = foot + R0 @ shift

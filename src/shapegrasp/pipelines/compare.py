@@ -44,9 +44,10 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from shapegrasp.errors import CheckpointError, ConfigError, ShapegraspError
 from shapegrasp.pipelines.eval import EvalConfig, read_records, run_eval

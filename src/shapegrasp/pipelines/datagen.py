@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import zlib
 import os
 import time
+import zlib
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -27,8 +27,8 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
-from shapegrasp.pipelines.dataset import DATASET_FORMAT
 from shapegrasp.errors import ConfigError, InputFileError, ShapegraspError
+from shapegrasp.pipelines.dataset import DATASET_FORMAT
 
 __all__ = ["DatagenConfig", "ViewTask", "view_tasks", "run_view", "generate", "completed_views"]
 
@@ -84,9 +84,9 @@ def run_view(cfg: DatagenConfig, task: ViewTask) -> dict[str, Any]:
     """Render, plan and execute one view; returns plain arrays and attributes for the file."""
     from shapegrasp.grippers import load_gripper
     from shapegrasp.io.prepare import prepare
+    from shapegrasp.pipelines.eval import prepare_object
     from shapegrasp.planners import plan
     from shapegrasp.sim.camera import CameraConfig, render_depth
-    from shapegrasp.pipelines.eval import prepare_object
     from shapegrasp.sim.scene import Scene
     from shapegrasp.sim.trial import run_trial
 
@@ -98,8 +98,12 @@ def run_view(cfg: DatagenConfig, task: ViewTask) -> dict[str, Any]:
         try:
             obj, scale, fits = prepare_object(task.object, gripper, cfg.rescale, cfg.fit_fraction)
         except ShapegraspError as e:  # a broken object: recorded once, never retried
-            out = {"attrs": {"object": task.object, "yaw_deg": task.yaw, "error": str(e), "seconds": time.perf_counter() - t0},
-                   "cloud": np.zeros((0, 3), np.float32), "table_mask": np.zeros(0, bool), "viewpoint": np.zeros(3, np.float32)}
+            out = {
+                "attrs": {"object": task.object, "yaw_deg": task.yaw, "error": str(e), "seconds": time.perf_counter() - t0},
+                "cloud": np.zeros((0, 3), np.float32),
+                "table_mask": np.zeros(0, bool),
+                "viewpoint": np.zeros(3, np.float32),
+            }
             out.update(_empty_grasps())
             return out
         _STATE.update(object=task.object, scene=Scene(obj, gripper), info={"scale": scale, "fits_unscaled": fits, "mass": obj.mass})
@@ -179,9 +183,13 @@ def _empty_grasps() -> dict[str, Any]:
         "object_points": np.zeros((0, 3), np.float32),
         "scene_points": np.zeros((0, 3), np.float32),
         "com": np.zeros(3, np.float32),
-        "grasps": {k: np.zeros((0, 7) if k == "pose" else (0,), np.float32) for k in ("pose", "matching_error", "clearance", "com_distance", "score")}
+        "grasps": {
+            k: np.zeros((0, 7) if k == "pose" else (0,), np.float32)
+            for k in ("pose", "matching_error", "clearance", "com_distance", "score")
+        }
         | {"preshape": np.zeros(0, np.int32)},
-        "labels": {k: np.zeros(0, bool) for k in ("success", "lifted", "held", "survived_shake")} | {"failure": [], "sim_seconds": np.zeros(0, np.float32)},
+        "labels": {k: np.zeros(0, bool) for k in ("success", "lifted", "held", "survived_shake")}
+        | {"failure": [], "sim_seconds": np.zeros(0, np.float32)},
     }
 
 

@@ -200,4 +200,3 @@ def flange_to_tcp(poses: np.ndarray, tcp: np.ndarray) -> np.ndarray:
 
 def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.degrees(Q.geodesic_angle(torch.as_tensor(a), torch.as_tensor(b)).numpy())
-

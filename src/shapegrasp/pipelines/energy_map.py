@@ -29,9 +29,9 @@ def energy_slice(
     device: torch.device | str = "cpu",
 ) -> dict:
     """Energies of top-down TCP poses on an x-y grid (planning frame) at ``height``."""
+    from shapegrasp.energy.field import EnergyField, load_energy_model
     from shapegrasp.grippers import Gripper, load_gripper
     from shapegrasp.planners.config import InitConfig
-    from shapegrasp.energy.field import EnergyField, load_energy_model
     from shapegrasp.planners.problem import build_problem
     from shapegrasp.planners.select import grasp_free
 

@@ -33,17 +33,18 @@ import multiprocessing as mp
 import os
 import time
 import zlib
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
 from shapegrasp.data.objects import fit_scale, load_object, object_split, resolve_objects
 from shapegrasp.errors import ConfigError, ShapegraspError
 from shapegrasp.jsonsafe import dumps, finite
-from shapegrasp.sim.camera import CameraConfig, full_cloud, render_depth
 from shapegrasp.reports.summary import write_summary
+from shapegrasp.sim.camera import CameraConfig, full_cloud, render_depth
 from shapegrasp.sim.scene import Scene, SimConfig
 from shapegrasp.sim.trial import TrialConfig, run_trial
 
@@ -230,7 +231,13 @@ class _Worker:
     def run(self, spec: TrialSpec) -> dict[str, Any]:
         cfg = self.config
         t_start = time.perf_counter()
-        rec: dict[str, Any] = {"key": spec.key, "object": spec.object, "yaw": spec.yaw, "elevation_index": spec.elevation_index, "trial": spec.trial}
+        rec: dict[str, Any] = {
+            "key": spec.key,
+            "object": spec.object,
+            "yaw": spec.yaw,
+            "elevation_index": spec.elevation_index,
+            "trial": spec.trial,
+        }
         try:
             scene, info = self.scene(spec.object)
         except ShapegraspError as e:
@@ -264,7 +271,10 @@ class _Worker:
             rec["n_points"] = rec["n_object_points"] = int(len(points))
         if self.save_views is not None:
             np.savez_compressed(
-                self.save_views / f"{_safe(spec.key)}.npz", points=points, labels=labels, **({} if viewpoint is None else {"viewpoint": viewpoint})
+                self.save_views / f"{_safe(spec.key)}.npz",
+                points=points,
+                labels=labels,
+                **({} if viewpoint is None else {"viewpoint": viewpoint}),
             )
         t0 = time.perf_counter()
         try:
@@ -282,7 +292,9 @@ class _Worker:
         if self.save_plans is not None:
             self._save_plan(spec, result, grasps, info)
         if not grasps:
-            rec.update(success=False, lifted=False, held=False, survived_shake=False, failure="no grasp", detail="the planner returned no grasp")
+            rec.update(
+                success=False, lifted=False, held=False, survived_shake=False, failure="no grasp", detail="the planner returned no grasp"
+            )
             rec["wall_time"] = time.perf_counter() - t_start
             return rec
         g = grasps[0]
@@ -297,7 +309,9 @@ class _Worker:
             "quality": {k: finite(v) for k, v in (getattr(g, "quality", None) or {}).items()},
         }
         tr = run_trial(scene, np.asarray(g.pose, dtype=np.float64), dict(g.joints), spec.yaw, cfg.trial)
-        rec.update(success=tr.success, lifted=tr.lifted, held=tr.held, survived_shake=tr.survived_shake, failure=tr.failure, detail=tr.detail)
+        rec.update(
+            success=tr.success, lifted=tr.lifted, held=tr.held, survived_shake=tr.survived_shake, failure=tr.failure, detail=tr.detail
+        )
         rec["sim"] = tr.to_dict()
         if cfg.execute_top > 1:
             # the next ranks, each from the same settled state: how much a better ranking could gain
@@ -410,9 +424,7 @@ def _check_run_file(out: Path, config: EvalConfig, objects: list[str]) -> None:
             if old.get("objects") != objects:
                 diff.append("objects (resolved list)")
             if diff:
-                raise ConfigError(
-                    f"{out} holds results of a different run (differs in: {', '.join(diff)}); use another --out directory"
-                )
+                raise ConfigError(f"{out} holds results of a different run (differs in: {', '.join(diff)}); use another --out directory")
             return
     run_path.write_text(json.dumps({"version": RUN_VERSION, "config": ident, "objects": objects}, indent=2))
 
@@ -520,9 +532,7 @@ def run_eval(
                 threads = max(1, _default_workers() // n_workers)
                 methods = mp.get_all_start_methods()
                 ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
-                with ctx.Pool(
-                    n_workers, initializer=_init_worker, initargs=(config, planner, views_dir, plans_dir, threads)
-                ) as pool:
+                with ctx.Pool(n_workers, initializer=_init_worker, initargs=(config, planner, views_dir, plans_dir, threads)) as pool:
                     for rec in pool.imap_unordered(_run_in_worker, todo, chunksize=1):
                         emit(rec)
     except BaseException:

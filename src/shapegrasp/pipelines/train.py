@@ -19,12 +19,12 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from shapegrasp.energy.checkpoint import save_checkpoint
-from shapegrasp.pipelines.dataset import PairConfig, Pairs, View, flange_to_tcp, make_pairs, sample_cloud
 from shapegrasp.energy.model import EnergyModel, EnergyModelConfig, pose_features
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.grippers import Gripper
 from shapegrasp.grippers.clouds import gripper_clouds
 from shapegrasp.jsonsafe import jsonable
+from shapegrasp.pipelines.dataset import PairConfig, Pairs, View, flange_to_tcp, make_pairs, sample_cloud
 
 __all__ = ["TrainConfig", "train", "pair_energies"]
 
@@ -86,9 +86,7 @@ def pair_energies(
         f_grip = model.encode_gripper(grip)  # (P, F): every preshape once per batch
         feats_p = pose_features(tp, qp, cfg.length_scale)
         feats_n = pose_features(tn, qn, cfg.length_scale)
-        e = model.energy_from_features(
-            torch.cat([f_obj_p, f_obj_n]), torch.cat([f_grip[prp], f_grip[prn]]), torch.cat([feats_p, feats_n])
-        )
+        e = model.energy_from_features(torch.cat([f_obj_p, f_obj_n]), torch.cat([f_grip[prp], f_grip[prn]]), torch.cat([feats_p, feats_n]))
     else:
         posed_p = Q.rotate(qp[:, None, :], grip[prp]) + tp[:, None, :]
         posed_n = Q.rotate(qn[:, None, :], grip[prn]) + tn[:, None, :]
@@ -127,7 +125,9 @@ def train(
     tcps = np.stack([p.tcp for p in gripper.preshapes])
     grip = torch.as_tensor(gripper_clouds(gripper, cfg.model.gripper_points), dtype=torch.float32, device=device)
     rng = np.random.default_rng(cfg.seed)
-    val_pairs = make_pairs(val_views, tcps, cfg.pairs, seed=10_000 + cfg.seed) if val_views and any(v.success.any() for v in val_views) else None
+    val_pairs = (
+        make_pairs(val_views, tcps, cfg.pairs, seed=10_000 + cfg.seed) if val_views and any(v.success.any() for v in val_views) else None
+    )
     history: list[dict] = []
     log_path = out / "log.csv"
     with open(log_path, "w", newline="") as f:

@@ -64,7 +64,12 @@ def plan(
     if result.stats.narrowest_width is None:
         result.stats.narrowest_width = float(scene.narrowest_width)
     judged = [gr for gr in result.grasps if gr.quality]  # a heuristic without the contact analysis is not judged
-    if check_fit and scene.narrowest_width > g.max_opening and len(judged) == len(result.grasps) and not any(map(_closes_on_object, judged)):
+    if (
+        check_fit
+        and scene.narrowest_width > g.max_opening
+        and len(judged) == len(result.grasps)
+        and not any(map(_closes_on_object, judged))
+    ):
         # Wider than the opening as a whole is no reason to refuse: rims, handles and edges fit.
         # Refuse only when no grasp has any part of the object between its fingers.
         raise ObjectError(

@@ -24,8 +24,8 @@ from torch import Tensor
 
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.grippers.gripper import Gripper
-from shapegrasp.planners.contact import SYMMETRY_TOLERANCE, HandGeometry, estimate_normals, hand_geometry
 from shapegrasp.planners.config import AntipodalConfig, InitConfig, RandomConfig
+from shapegrasp.planners.contact import SYMMETRY_TOLERANCE, HandGeometry, estimate_normals, hand_geometry
 from shapegrasp.planners.icp import hand_min_z
 from shapegrasp.planners.problem import Problem, build_problem
 from shapegrasp.planners.result import PlanResult

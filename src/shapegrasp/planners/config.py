@@ -126,7 +126,9 @@ class RankingConfig:
         """The effective weights: this config's, then the gripper's, then the reference."""
         unknown = set(gripper_weights or {}) - set(RANKING_WEIGHTS)
         if unknown:
-            raise ConfigError(f"unknown ranking weight(s) {sorted(unknown)} in the gripper description; known: {', '.join(RANKING_WEIGHTS)}")
+            raise ConfigError(
+                f"unknown ranking weight(s) {sorted(unknown)} in the gripper description; known: {', '.join(RANKING_WEIGHTS)}"
+            )
         out = dict(REFERENCE_RANKING)
         out.update(gripper_weights or {})
         out.update({k: getattr(self, k) for k in RANKING_WEIGHTS if getattr(self, k) is not None})
@@ -144,7 +146,9 @@ class SGDICPConfig:
     w_ct: float = 0.97  # weight of L_ct (eq. 3.2)
     batch_ramp: int = 20  # mini-batch m = min(k, ramp) / ramp · N (§3.4.1)
     convergence: float = 0.01  # ρ threshold on the relative loss change
-    table_clearance: float = 0.0015  # hand lower than this above the table is lifted, m (Alg. 3.1 l.19: 5 mm; lower lets fingertips pinch thin objects)
+    table_clearance: float = (
+        0.0015  # hand lower than this above the table is lifted, m (Alg. 3.1 l.19: 5 mm; lower lets fingertips pinch thin objects)
+    )
     table_step: float = 0.001  # lift per iteration, m (Alg. 3.1 l.20)
     collision_points: int = 256  # points of C drawn afresh each iteration for the in-loop collision test (all are used at the end)
     collision_margin: float = 0.0  # SDF below this counts as collision, m
@@ -213,16 +217,22 @@ class AntipodalConfig:
 
     surface_points: int = 60  # surface points of R drawn (seeded) as grasp seeds
     approach_rotations: int = 8  # approach directions per seed: rotations about the closing axis, evenly spaced
-    closing_flips: str = "auto"  # also try +y = -n: "auto" (for hands not symmetric under a half turn about +z: kg3, barrett), "always", "never"
+    closing_flips: str = (
+        "auto"  # also try +y = -n: "auto" (for hands not symmetric under a half turn about +z: kg3, barrett), "always", "never"
+    )
     normal_neighbours: int = 12  # k of the k-nearest-neighbour PCA normal estimate
     partner_radius: float = 0.004  # radius of the cylinder cast along -n to find the antipodal partner point, m
     width_margin: float = 0.01  # the chosen preshape opens at least this much wider than the local width, m (both sides)
     scan_margin: float = 0.003  # the approach stops this far before the hand's (inflated) front surface touches a point, m
     table_clearance: float = 0.003  # the approach stops this far above the table, m
     friction: float = 0.5  # μ: contacts count as antipodal within the friction cone, half-angle atan(μ)
-    contact_band: float = 0.004  # closing-region points within this of a finger's extreme form its contact patch, m (alignment: the patch's median)
+    contact_band: float = (
+        0.004  # closing-region points within this of a finger's extreme form its contact patch, m (alignment: the patch's median)
+    )
     min_region_points: int = 6  # candidates with fewer object points between the fingers are dropped
-    occluded_alignment: float = 1.0  # single views: a finger side facing away from the sensor gets this × the seen side's alignment (0: off)
+    occluded_alignment: float = (
+        1.0  # single views: a finger side facing away from the sensor gets this × the seen side's alignment (0: off)
+    )
     w_force_closure: float = 1.0  # score bonus for a candidate inside both friction cones
     w_points: float = 0.2  # score weight of the normalised number of points between the fingers
     w_com: float = 1.0  # score penalty per metre of TCP-to-CoM distance, 1/m

@@ -46,8 +46,6 @@ from shapegrasp.planners.stats import PlanStats, StageTimer
 __all__ = ["HybridConfig", "plan_hybrid", "plan_energy"]
 
 
-
-
 def _norm01(x: Tensor) -> Tensor:
     lo, hi = x.min(), x.max()
     return (x - lo) / (hi - lo).clamp_min(1e-12)
@@ -117,7 +115,17 @@ def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed:
     timer = StageTimer()
     model, model_cfg, load_s = load_energy_model(cfg.model, gripper.name, device)
     timer.lap("load")
-    pb = build_problem(planning_input, gripper, cfg.init, cfg.collision_points, device, seed, standoff=cfg.standoff, max_inner=cfg.max_inner_points, occlusion_depth=cfg.occlusion_depth)
+    pb = build_problem(
+        planning_input,
+        gripper,
+        cfg.init,
+        cfg.collision_points,
+        device,
+        seed,
+        standoff=cfg.standoff,
+        max_inner=cfg.max_inner_points,
+        occlusion_depth=cfg.occlusion_depth,
+    )
     if not 0 <= cfg.reference_preshape < pb.P:
         raise CheckpointError(f"reference_preshape {cfg.reference_preshape} is not a preshape of {gripper.name}")
     n = pb.n
@@ -174,7 +182,9 @@ def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed:
     me_all = _matching_all_preshapes(pb, theta)  # (J, P)
     if energy_only:
         with torch.no_grad():
-            e_all = torch.stack([ef.energy(theta, torch.full((J,), p, dtype=torch.long, device=device)) for p in range(P)], 1).to(theta.dtype)
+            e_all = torch.stack([ef.energy(theta, torch.full((J,), p, dtype=torch.long, device=device)) for p in range(P)], 1).to(
+                theta.dtype
+            )
         chosen, clear, free = _choose_preshapes(pb, theta, e_all, cfg.clearance_margin)
     else:
         chosen, clear, free = _choose_preshapes(pb, theta, me_all, cfg.clearance_margin)

@@ -48,9 +48,7 @@ def hand_min_z(pb: Problem, theta: Tensor, preshape: Tensor | None = None, R: Te
     return z.min(dim=1).values
 
 
-def evaluate(
-    pb: Problem, theta: Tensor, batch_fraction: float, w_com: float, w_ct: float, margin: float = 0.0
-) -> Step:
+def evaluate(pb: Problem, theta: Tensor, batch_fraction: float, w_com: float, w_ct: float, margin: float = 0.0) -> Step:
     """Loss and gradient with the collision branch (Algorithm 3.1 lines 5-17).
 
     The mini-batch is a random subset of the correspondence pairs of size ``batch_fraction``

@@ -97,15 +97,13 @@ class ObjectField:
 
     points: Float[Tensor, "N 3"]
     spec: GridSpec
-    index: Int[Tensor, "C"]
+    index: Int[Tensor, " C"]
 
     def __post_init__(self):
         self._indexer = _Indexer(self.spec, self.points.device, self.points.dtype)
 
     @staticmethod
-    def build(
-        points: np.ndarray, device: torch.device, dtype: torch.dtype, voxel: float = 0.004, margin: float = 0.04
-    ) -> "ObjectField":
+    def build(points: np.ndarray, device: torch.device, dtype: torch.dtype, voxel: float = 0.004, margin: float = 0.04) -> "ObjectField":
         lo, hi = points.min(0), points.max(0)
         g = _EDTGrid(points, GridSpec.around(lo, hi, voxel, margin))
         return ObjectField(
@@ -152,7 +150,7 @@ class StackedField:
         offset = (preshape * self.cells).to(points_grip.dtype)
         return self.values[self.indexer(points_grip.dtype)(points_grip, offset)]
 
-    def trilinear(self, points_grip: Float[Tensor, "M 3"], preshape: Int[Tensor, "M"]) -> Float[Tensor, "M"]:
+    def trilinear(self, points_grip: Float[Tensor, "M 3"], preshape: Int[Tensor, " M"]) -> Float[Tensor, " M"]:
         """Trilinear value (distance fields), plus the distance to the grid box outside it."""
         dt, dev = points_grip.dtype, points_grip.device
         nx, ny, nz = self.spec.shape
@@ -217,7 +215,7 @@ def matching_loss_and_grad(
     com_radius: float | None = None,
     viewpoint: Tensor | None = None,
     occluded_weight: float = 1.0,
-) -> tuple[Float[Tensor, "J"], Float[Tensor, "J"], Float[Tensor, "J 7"]]:
+) -> tuple[Float[Tensor, " J"], Float[Tensor, " J"], Float[Tensor, "J 7"]]:
     """``L = w_com L_com + w_ct L_ct`` (eq. 3.2 / 4.2) and the gradient of ``½ L`` (eqs. 3.5-3.6).
 
     ``S`` is each particle's inner-surface cloud in its TCP frame, so the TCP is the origin and
@@ -266,21 +264,21 @@ def matching_loss_and_grad(
 class CollisionResult:
     """Which particles collide and the gradient that moves them out (eq. 3.7)."""
 
-    colliding: Bool[Tensor, "J"]  # any object point inside the hand
+    colliding: Bool[Tensor, " J"]  # any object point inside the hand
     grad: Float[Tensor, "J 7"]  # gradient of ½ L_col (zero for free particles)
-    loss: Float[Tensor, "J"]  # L_col (zero for free particles)
-    depth: Float[Tensor, "J"]  # most negative SDF value seen (0 when free), metres
+    loss: Float[Tensor, " J"]  # L_col (zero for free particles)
+    depth: Float[Tensor, " J"]  # most negative SDF value seen (0 when free), metres
 
 
 def collide(
     theta: Float[Tensor, "J 7"],
-    preshape: Int[Tensor, "J"],
+    preshape: Int[Tensor, " J"],
     tcp: Float[Tensor, "P 3"],
     points_obj: Float[Tensor, "M 3"],
     sdf: StackedField,
     nn: StackedField,
     S: Float[Tensor, "P Ns 3"],
-    active: Bool[Tensor, "J"] | None = None,
+    active: Bool[Tensor, " J"] | None = None,
     margin: float = 0.0,
     R_all: Tensor | None = None,
 ) -> CollisionResult:

@@ -14,8 +14,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from shapegrasp.geometry import sampling
 from shapegrasp.geometry import quaternion as Q
+from shapegrasp.geometry import sampling
 from shapegrasp.grippers.gripper import Gripper
 from shapegrasp.planners.config import InitConfig
 from shapegrasp.planners.matching import ObjectField, StackedField
@@ -126,7 +126,9 @@ def initial_tcp_poses(
     if init.method == "fibonacci":
         anchored = None
         if init.surface > 0 and surface is not None:
-            anchored = sampling.surface_init(surface[0], surface[1], init.surface, start=int(torch.randint(len(surface[0]), (1,), generator=generator)))
+            anchored = sampling.surface_init(
+                surface[0], surface[1], init.surface, start=int(torch.randint(len(surface[0]), (1,), generator=generator))
+            )
             n = n - len(anchored)
         fib = sampling.fibonacci_init(
             n, com, radius, 0.0, n_top_down=init.top_down, facing=facing, min_elevation=math.radians(init.min_elevation_deg)
@@ -134,14 +136,10 @@ def initial_tcp_poses(
         return fib if anchored is None else torch.cat([fib, anchored.to(fib.dtype)])
     means = torch.as_tensor(init.gmm_means, dtype=com.dtype, device=com.device)  # (M, 7) flange poses
     means = torch.cat([means[:, :3] + Q.rotate(Q.normalize(means[:, 3:]), tcp[0].expand(len(means), 3)), Q.normalize(means[:, 3:])], -1)
-    return sampling.gaussian_mixture_init(
-        n, means, init.gmm_std_translation, math.radians(init.gmm_std_rotation_deg), generator=generator
-    )
+    return sampling.gaussian_mixture_init(n, means, init.gmm_std_translation, math.radians(init.gmm_std_rotation_deg), generator=generator)
 
 
-def shadow_points(
-    points: np.ndarray, viewpoint: np.ndarray, depth: float, step: float, normals: np.ndarray | None = None
-) -> np.ndarray:
+def shadow_points(points: np.ndarray, viewpoint: np.ndarray, depth: float, step: float, normals: np.ndarray | None = None) -> np.ndarray:
     """Points continuing each observed point ``depth`` metres further along its camera ray (or,
     with ``normals`` facing the sensor, straight into the surface along ``-normals``).
 
@@ -221,7 +219,10 @@ def build_problem(
     shadow = None
     if occlusion_depth > 0 and viewpoint is not None:
         shadow = shadow_points(
-            R_np, np.asarray(viewpoint, dtype=np.float64), occlusion_depth, planning_input.voxel,
+            R_np,
+            np.asarray(viewpoint, dtype=np.float64),
+            occlusion_depth,
+            planning_input.voxel,
             normals=normals if occlusion_along == "normal" else None,
         )
         if planning_input.has_table:

@@ -76,9 +76,7 @@ def matching_metrics(
 APPROACH_SAMPLES = 6  # poses tested along the approach, from the pre-grasp waypoint to the grasp
 
 
-def grasp_free(
-    pb: Problem, theta: Tensor, preshape: Tensor, pregrasp: bool = True, margin: float = 0.0
-) -> tuple[Tensor, Tensor]:
+def grasp_free(pb: Problem, theta: Tensor, preshape: Tensor, pregrasp: bool = True, margin: float = 0.0) -> tuple[Tensor, Tensor]:
     """Exact freedom test of TCP-frame poses: ``(clearance (J,), free (J,))``.
 
     Free means no point of C inside the hand and the hand above the table at the grasp pose
@@ -279,8 +277,15 @@ def contacts_of(pb: Problem, theta: Tensor, preshape: Tensor):
         r3 = Q.to_rotmat(theta[:, 3:])[:, 2, :]  # (J, 3): only z matters
         low = torch.baddbmm(theta[:, 2:3, None], pb.sweep_tcp[preshape], r3[:, :, None]).squeeze(-1).amin(1)
     return grasp_contacts(
-        theta, preshape, hand, pb.object_points, pb.object_normals(), pb.shadow, pb.com,
-        single_view=pb.viewpoint is not None, sweep_low=low,
+        theta,
+        preshape,
+        hand,
+        pb.object_points,
+        pb.object_normals(),
+        pb.shadow,
+        pb.com,
+        single_view=pb.viewpoint is not None,
+        sweep_low=low,
     )
 
 

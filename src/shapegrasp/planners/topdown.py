@@ -15,12 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from shapegrasp.errors import CloudError
-from shapegrasp.grippers.gripper import Gripper
+from shapegrasp.geometry import quaternion as quat
 from shapegrasp.geometry import transforms as tf
+from shapegrasp.grippers.gripper import Gripper
 from shapegrasp.planners.config import TopDownConfig
 from shapegrasp.planners.result import PREGRASP_DISTANCE, Grasp, PlanResult
 from shapegrasp.planners.stats import PlanStats, StageTimer
-from shapegrasp.sim import poses
 
 __all__ = ["TopDownPlanner", "top_down_grasp", "plan_topdown"]
 
@@ -68,8 +68,8 @@ def top_down_grasp(
     top = float(obj[:, 2].max())
     tip_z = max(tip_clearance, min(0.5 * top, top - 0.015))
     pos = np.array([c[0], c[1], tip_z + tip_depth]) + np.asarray(offset)
-    pose = np.concatenate([pos, poses.mat_to_quat(R)])
-    tcp = poses.transform(pose, p.tcp[None])[0]
+    pose = np.concatenate([pos, quat.from_rotmat(R)])
+    tcp = tf.transform_points(pose, p.tcp[None])[0]
     return Grasp(
         pose=pose,
         preshape=p.name,
@@ -79,7 +79,7 @@ def top_down_grasp(
         clearance=float("nan"),
         com_distance=float(np.linalg.norm(tcp - c)),
         score=0.0,
-        pregrasp=poses.back_off(pose, PREGRASP_DISTANCE),
+        pregrasp=tf.back_off(pose, PREGRASP_DISTANCE),
         tcp=tcp,
     )
 
@@ -116,4 +116,3 @@ def plan_topdown(planning_input, gripper: Gripper, cfg: TopDownConfig, device, s
     timer.lap("optimise")
     stats = PlanStats.of_input(planning_input, particles=1, preshapes=1)
     return PlanResult.of_planner("sim-topdown", gripper, [g], timer, cfg, stats, planning_input)
-

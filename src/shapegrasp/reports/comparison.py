@@ -24,16 +24,20 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from shapegrasp.errors import ShapegraspError
+from shapegrasp.geometry import quaternion as quat
 from shapegrasp.jsonsafe import dumps
-from shapegrasp.reports.summary import group_key
+from shapegrasp.reports.summary import FieldMapping, group_key
 
 __all__ = [
+    "Comparison",
     "SCHEMA",
     "THESIS_SUCCESS",
     "THESIS_TABLE_5_1",
@@ -73,13 +77,6 @@ def tcp_offsets(gripper) -> dict[str, np.ndarray]:
     return {p.name: np.asarray(p.tcp, dtype=np.float64) for p in g.preshapes}
 
 
-def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate ``v (N, 3)`` by unit wxyz quaternions ``q (N, 4)``."""
-    w, u = q[:, :1], q[:, 1:]
-    uv = np.cross(u, v)
-    return v + 2.0 * (w * uv + np.cross(u, uv))
-
-
 def pose_diversity(poses: np.ndarray, tcp: np.ndarray | None = None, length: float = DIVERSITY_LENGTH) -> tuple[float, float]:
     """Translation and rotation diversity of one set of grasps (module docstring).
 
@@ -96,7 +93,7 @@ def pose_diversity(poses: np.ndarray, tcp: np.ndarray | None = None, length: flo
     if n < 2:
         raise ValueError("diversity needs at least two grasps")
     q = poses[:, 3:7] / np.linalg.norm(poses[:, 3:7], axis=1, keepdims=True)  # (n, 4)
-    p = poses[:, :3] if tcp is None else poses[:, :3] + _rotate(q, np.asarray(tcp, dtype=np.float64))  # (n, 3)
+    p = poses[:, :3] if tcp is None else poses[:, :3] + quat.rotate(q, np.asarray(tcp, dtype=np.float64))  # (n, 3)
     d_t = float(np.sqrt(((p - p.mean(axis=0)) ** 2).sum(axis=1).mean()))
     d2 = ((p[:, None, :] - p[None, :, :]) ** 2).sum(-1)  # (n, n) squared pair distances
     rot = 1.0 - np.abs(q @ q.T).clip(max=1.0)  # (n, n) dot-product rotation distance
@@ -228,13 +225,27 @@ def method_report(run: Mapping[str, Any], tcp: Mapping[str, np.ndarray] | None, 
     }
 
 
+@dataclass(frozen=True)
+class Comparison(FieldMapping):
+    """The comparison of several methods on the same trials (``comparison.json``)."""
+
+    schema: str
+    settings: dict[str, Any]  # the shared run configuration
+    methods: list[str]  # in report order
+    not_run: dict[str, str]  # method -> why it did not run
+    identical_views: dict[str, Any]  # the check that every method saw the same clouds
+    diversity_definition: dict[str, Any]
+    results: dict[str, dict[str, Any]]  # method -> its report (success, Table 5.1, diversity, timing)
+    thesis_reference: dict[str, Any]
+
+
 def build_comparison(
     runs: Mapping[str, Mapping[str, Any]],
     base,
     not_run: Mapping[str, str] | None = None,
     order: Sequence[str] | None = None,
     diversity_length: float = DIVERSITY_LENGTH,
-) -> dict[str, Any]:
+) -> Comparison:
     """The comparison document from :func:`collect`'s runs."""
     try:
         tcp = tcp_offsets(base.gripper)
@@ -250,9 +261,9 @@ def build_comparison(
         ident.pop(k, None)
     mismatched = view_mismatches(runs)
     order = [m for m in (order or list(runs)) if m in runs or m in (not_run or {})]
-    return {
-        "schema": SCHEMA,
-        "settings": {
+    return Comparison(
+        schema=SCHEMA,
+        settings={
             **{k: ident[k] for k in ("gripper", "objects", "view", "trials", "yaws", "elevations", "seed", "rescale", "fit_fraction")},
             "elevations": ident["elevations"] if base.view == "partial" else None,
             "device": base.device,
@@ -260,15 +271,15 @@ def build_comparison(
             "skipped_objects": meta.get("skipped_objects", {}),
             "run_config": ident,
         },
-        "methods": [m for m in order if m in runs],
-        "not_run": dict(not_run or {}),
-        "identical_views": {
+        methods=[m for m in order if m in runs],
+        not_run=dict(not_run or {}),
+        identical_views={
             "same_config_except_method": True,
             "checked_fields": list(_VIEW_FIELDS),
             "mismatched_keys": mismatched,
             "ok": not mismatched,
         },
-        "diversity_definition": {
+        diversity_definition={
             "group": "object x yaw x camera elevation; one executed grasp per trial",
             "position": "TCP = flange pose applied to the preshape's TCP (harness frame)",
             "translation": "sqrt(mean_i ||p_i - mean(p)||^2), m",
@@ -276,16 +287,16 @@ def build_comparison(
             "length_m": diversity_length,
             "min_grasps": 2,
         },
-        "results": {m: method_report(runs[m], tcp, diversity_length, expected) for m in order if m in runs},
-        "thesis_reference": {
+        results={m: method_report(runs[m], tcp, diversity_length, expected) for m in order if m in runs},
+        thesis_reference={
             "note": "thesis §5.5.1: 67 GSO/KIT objects, Isaac Gym, Franka, partial views; not our objects or simulator",
             "success": THESIS_SUCCESS,
             "table_5_1": {k: dict(zip(("mean", "std", ">=0.1", ">=0.5", ">=0.9", "closest_here"), v)) for k, v in THESIS_TABLE_5_1.items()},
         },
-    }
+    )
 
 
-def write_comparison(c: dict[str, Any], out_dir: str | Path, reference: bool = False) -> dict[str, Path]:
+def write_comparison(c: Comparison, out_dir: str | Path, reference: bool = False) -> dict[str, Path]:
     """Write ``comparison.json``, ``comparison.md`` and the four PNGs into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

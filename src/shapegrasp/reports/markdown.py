@@ -77,8 +77,9 @@ def eval_markdown(s) -> str:
         sc = o["scale"]
         lines.append(
             f"| {name} | {o['trials']} | {o['success_rate']:.2f} | {o['lifted_rate']:.2f} | "
-            f"{sc:.3f} | {'yes' if o['fits_unscaled'] else 'no'} |" if sc is not None else
-            f"| {name} | {o['trials']} | {o['success_rate']:.2f} | {o['lifted_rate']:.2f} | - | - |"
+            f"{sc:.3f} | {'yes' if o['fits_unscaled'] else 'no'} |"
+            if sc is not None
+            else f"| {name} | {o['trials']} | {o['success_rate']:.2f} | {o['lifted_rate']:.2f} | - | - |"
         )
     return "\n".join(lines) + "\n"
 
@@ -100,8 +101,11 @@ def comparison_markdown(c) -> str:
         "",
         f"{st['n_objects']} objects, yaws {st['yaws']}°{elev}, {st['trials']} trials per group, seed {st['seed']}, "
         f"rescale {st['rescale']}. Every method planned on the same views (same settings and seeds; "
-        + ("recorded cameras and settled poses checked identical)." if c["identical_views"]["ok"] else
-           f"**recorded views differ for {len(c['identical_views']['mismatched_keys'])} trials**)."),
+        + (
+            "recorded cameras and settled poses checked identical)."
+            if c["identical_views"]["ok"]
+            else f"**recorded views differ for {len(c['identical_views']['mismatched_keys'])} trials**)."
+        ),
         "",
     ]
     for name, why in (st.get("skipped_objects") or {}).items():
@@ -143,9 +147,7 @@ def comparison_markdown(c) -> str:
     ]
     for m in ms:
         t = res[m]["table_5_1"]
-        lines.append(
-            f"| {m} | {t['groups']} | {_f(t['mean'])} | {_f(t['std'])} | {_f(t['>=0.1'])} | {_f(t['>=0.5'])} | {_f(t['>=0.9'])} |"
-        )
+        lines.append(f"| {m} | {t['groups']} | {_f(t['mean'])} | {_f(t['std'])} | {_f(t['>=0.1'])} | {_f(t['>=0.5'])} | {_f(t['>=0.9'])} |")
     lines += ["", "![kde](kde.png)", "", "## Failure reasons", ""]
     outcomes = sorted({k for m in ms for k in res[m]["failures"]}, key=lambda k: (k != "success", k))
     lines += ["| outcome | " + " | ".join(ms) + " |", "| --- |" + " ---: |" * len(ms)]
@@ -172,7 +174,7 @@ def comparison_markdown(c) -> str:
         f"Per group with at least two executed grasps: translation diversity D_t = standard deviation of the TCP "
         f"positions, sqrt(mean ||p_i − p̄||²); rotation diversity D_r = mean over pairs of "
         f"exp(−||p_i − p_j||² / 2ℓ²) · (1 − |q_i·q_j|), ℓ = {d['length_m'] * 100:g} cm (rotation differences count "
-        "fully between nearby grasps). Medians over groups; \"successful\" uses only the grasps that held.",
+        'fully between nearby grasps). Medians over groups; "successful" uses only the grasps that held.',
         "",
         "| method | groups | D_t attempted (cm) | D_r attempted | groups | D_t successful (cm) | D_r successful |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",

@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from shapegrasp.geometry import quaternion as quat
+
 __all__ = [
     "pyplot",
     "VIEWS",
@@ -23,6 +25,7 @@ __all__ = [
     "scatter_views",
     "save",
 ]
+
 
 def pyplot():
     """matplotlib's pyplot on the Agg backend, chosen here, where figures are drawn (no display is
@@ -255,15 +258,23 @@ def draw_grasps(
         g, color, best = grasps[rank], colors[rank], rank == 0
         G = grasp_points(g, gripper, "G", max_gripper_points)
         scatter_views(axes, G, s=3 if best else 2, c=color, alpha=0.8 if best else 0.3, zorder=4 if best else 3)
-        approach = _rotmat(g.pose)[:, 2]
+        approach = quat.to_rotmat(quat.normalize(np.asarray(g.pose, dtype=np.float64)[3:7]))[:, 2]
         pre = np.asarray(g.pregrasp[:3], dtype=np.float64)
         flange = np.asarray(g.pose[:3], dtype=np.float64)
         for ax, (_, i, j) in zip(axes, VIEWS):
             ax.plot([pre[i], flange[i]], [pre[j], flange[j]], ls=":", lw=1.0, c=color, zorder=5)
             _arrow(ax, pre, 0.05 * approach, i, j, color, lw=1.6 if best else 1.0)
         handles.append(
-            Line2D([], [], marker="s", ls="", ms=7, color=color, alpha=1.0 if best else 0.6,
-                   label=f"#{rank + 1} {g.preshape}  score {_fmt(g.score)}")  # fmt: skip
+            Line2D(
+                [],
+                [],
+                marker="s",
+                ls="",
+                ms=7,
+                color=color,
+                alpha=1.0 if best else 0.6,
+                label=f"#{rank + 1} {g.preshape}  score {_fmt(g.score)}",
+            )  # fmt: skip
         )
     if grasps:  # markers of all grasps in one call per view (best last, on top)
         order = list(reversed(range(len(grasps))))
@@ -288,8 +299,16 @@ def draw_grasps(
     else:
         handles += [
             Line2D([], [], marker="*", ls="", ms=10, color="0.3", markeredgecolor="k", label="TCP"),
-            Line2D([], [], marker="o", ls="", ms=6, markerfacecolor="none", color="0.3",
-                   label=f"pre-grasp ({_pregrasp_distance() * 100:.0f} cm back)"),  # fmt: skip
+            Line2D(
+                [],
+                [],
+                marker="o",
+                ls="",
+                ms=6,
+                markerfacecolor="none",
+                color="0.3",
+                label=f"pre-grasp ({_pregrasp_distance() * 100:.0f} cm back)",
+            ),  # fmt: skip
             Line2D([], [], ls=":", marker=">", ms=5, color="0.3", label="approach (+z)"),
         ]
     if len(obj):
@@ -304,16 +323,6 @@ def draw_grasps(
         title = f"{len(grasps)} grasps" if grasps else "no collision-free grasp"
     fig.suptitle(title, fontsize=11)
     return save(fig, path)
-
-
-def _rotmat(pose) -> np.ndarray:
-    """Rotation matrix ``(3, 3)`` of a pose's wxyz quaternion (the library's own conversion)."""
-    import torch
-
-    from shapegrasp.geometry.quaternion import normalize, to_rotmat
-
-    q = torch.as_tensor(np.asarray(pose, dtype=np.float64)[3:7])
-    return to_rotmat(normalize(q)).numpy()
 
 
 def _pregrasp_distance() -> float:
@@ -413,7 +422,7 @@ def draw_frames(gripper, path: str | Path, preshape: int | str = 0, axis_length:
         ax.scatter([tcp[i]], [tcp[j]], marker="*", s=110, c="k", zorder=11)
         _label_groups(ax, [("flange (origin)", origin), ("TCP", tcp), (f"pre-grasp (0, 0, {-d:.2f})", pre)], i, j)
     # include the arrow tips in the limits
-    for ax, (_, i, j) in zip(axes, VIEWS):
+    for ax in axes:
         ax.scatter([axis_length * 1.3, -axis_length * 0.6], [axis_length * 1.3, -axis_length * 0.6], s=0)
     _finish(axes)
     for ax, (name, i, j) in zip(axes, VIEWS):
@@ -467,8 +476,7 @@ def draw_frames(gripper, path: str | Path, preshape: int | str = 0, axis_length:
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, bbox_to_anchor=(0.5, -0.01))
     joints = ", ".join(f"{k}={v:.3g}" for k, v in p.joints.items())
     fig.suptitle(
-        f"gripper {gripper.name!r}, preshape {p.name!r} — grasp frame: origin at the flange, +z approach, "
-        f"+y closing\n{joints}",
+        f"gripper {gripper.name!r}, preshape {p.name!r} — grasp frame: origin at the flange, +z approach, +y closing\n{joints}",
         fontsize=10,
     )
     fig.subplots_adjust(bottom=0.09, hspace=0.28)
@@ -559,7 +567,6 @@ def plot_object_success(summary: dict[str, Any], path: str | Path) -> Path:
     return path
 
 
-
 _COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 
 
@@ -625,7 +632,13 @@ def plot_kde(c: dict[str, Any], path: str | Path) -> Path:
         rates = np.array(list(c["results"][m]["group_success"].values()), dtype=np.float64)
         if len(rates) == 0:
             continue
-        ax.plot(grid, _density(rates, grid), color=_COLOURS[i % len(_COLOURS)], lw=1.5, label=f"{m} (mean {rates.mean():.2f}, {len(rates)} groups)")
+        ax.plot(
+            grid,
+            _density(rates, grid),
+            color=_COLOURS[i % len(_COLOURS)],
+            lw=1.5,
+            label=f"{m} (mean {rates.mean():.2f}, {len(rates)} groups)",
+        )
     for v in (0.0, 1.0):
         ax.axvline(v, color="0.8", lw=0.8, zorder=0)
     ax.set_xlim(grid[0], grid[-1])

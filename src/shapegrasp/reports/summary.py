@@ -14,16 +14,66 @@ from __future__ import annotations
 
 import math
 from collections import Counter, defaultdict
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
 from shapegrasp.jsonsafe import dumps
 
-__all__ = ["group_key", "group_success", "table_5_1", "summarize", "ranking_stats", "write_summary"]
+__all__ = ["EvalSummary", "FieldMapping", "group_key", "group_success", "table_5_1", "summarize", "ranking_stats", "write_summary"]
 
 THRESHOLDS = (0.1, 0.5, 0.9)
+
+
+class FieldMapping(Mapping):
+    """Read-only mapping view of a dataclass's fields, so that a typed summary reads like the JSON
+    it is written as (``summary["success_rate"]``, ``summary.get("ranking")``)."""
+
+    def __getitem__(self, key: str) -> Any:
+        if key not in self._names():
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names())
+
+    def __len__(self) -> int:
+        return len(self._names())
+
+    @classmethod
+    def _names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON data (what ``summary.json`` holds)."""
+        from shapegrasp.jsonsafe import jsonable
+
+        return jsonable(self)
+
+
+@dataclass(frozen=True)
+class EvalSummary(FieldMapping):
+    """The statistics of one evaluation run (``summary.json``; see the module docstring)."""
+
+    meta: dict[str, Any]  # the run's configuration and what was skipped
+    trials: int
+    successes: int
+    success_rate: float  # top-1
+    lifted_rate: float
+    held_rate: float
+    table_5_1: dict[str, float]  # groups, mean, std, >=0.1, >=0.5, >=0.9
+    groups: dict[str, float]  # group key -> success rate
+    per_object: dict[str, dict[str, Any]]
+    failures: dict[str, int]  # failure reason (or "success") -> trials
+    per_category: dict[str, dict[str, Any]]
+    ranking: dict[str, Any] | None  # top-1 vs best of the top K (None unless --execute-top > 1)
+    planning_time_s: dict[str, float]
+    planning_stages_mean_s: dict[str, float]
+    sim_wall_time_s: dict[str, float]
+    objects_fit_unscaled: int = field(default=0)
 
 
 def group_key(rec: dict[str, Any], with_elevation: bool) -> str:
@@ -70,8 +120,8 @@ def _stats(values: list[float]) -> dict[str, float]:
     }
 
 
-def summarize(records: list[dict[str, Any]], meta: dict[str, Any] | None = None) -> dict[str, Any]:
-    """All statistics of a run as plain data."""
+def summarize(records: list[dict[str, Any]], meta: dict[str, Any] | None = None) -> EvalSummary:
+    """All statistics of a run."""
     n = len(records)
     succ = [bool(r["success"]) for r in records]
     per_object: dict[str, dict[str, Any]] = {}
@@ -100,24 +150,24 @@ def summarize(records: list[dict[str, Any]], meta: dict[str, Any] | None = None)
         for k, v in (r.get("plan_timing") or {}).items():
             if isinstance(v, (int, float)):
                 stage_vals[k].append(float(v))
-    return {
-        "meta": meta or {},
-        "trials": n,
-        "successes": int(sum(succ)),
-        "success_rate": float(np.mean(succ)) if n else float("nan"),
-        "lifted_rate": float(np.mean([r.get("lifted", False) for r in records])) if n else float("nan"),
-        "held_rate": float(np.mean([r.get("held", False) for r in records])) if n else float("nan"),
-        "table_5_1": table_5_1(groups.values()),
-        "groups": groups,
-        "per_object": per_object,
-        "failures": dict(Counter(r.get("failure") or "success" for r in records)),
-        "per_category": {k: {"trials": len(v), "success_rate": float(np.mean(v))} for k, v in sorted(by_cat.items())},
-        "ranking": ranking,
-        "planning_time_s": _stats([r.get("plan_time") for r in records]),
-        "planning_stages_mean_s": {k: float(np.mean(v)) for k, v in sorted(stage_vals.items())},
-        "sim_wall_time_s": _stats([(r.get("sim") or {}).get("wall_time") for r in records if r.get("sim")]),
-        "objects_fit_unscaled": int(sum(1 for v in per_object.values() if v["fits_unscaled"])),
-    }
+    return EvalSummary(
+        meta=meta or {},
+        trials=n,
+        successes=int(sum(succ)),
+        success_rate=float(np.mean(succ)) if n else float("nan"),
+        lifted_rate=float(np.mean([r.get("lifted", False) for r in records])) if n else float("nan"),
+        held_rate=float(np.mean([r.get("held", False) for r in records])) if n else float("nan"),
+        table_5_1=table_5_1(groups.values()),
+        groups=groups,
+        per_object=per_object,
+        failures=dict(Counter(r.get("failure") or "success" for r in records)),
+        per_category={k: {"trials": len(v), "success_rate": float(np.mean(v))} for k, v in sorted(by_cat.items())},
+        ranking=ranking,
+        planning_time_s=_stats([r.get("plan_time") for r in records]),
+        planning_stages_mean_s={k: float(np.mean(v)) for k, v in sorted(stage_vals.items())},
+        sim_wall_time_s=_stats([(r.get("sim") or {}).get("wall_time") for r in records if r.get("sim")]),
+        objects_fit_unscaled=int(sum(1 for v in per_object.values() if v["fits_unscaled"])),
+    )
 
 
 def ranking_stats(records: list[dict[str, Any]]) -> dict[str, Any] | None:
@@ -134,7 +184,7 @@ def ranking_stats(records: list[dict[str, Any]]) -> dict[str, Any] | None:
     return out
 
 
-def write_summary(records: list[dict[str, Any]], out_dir: str | Path, meta: dict[str, Any] | None = None) -> dict[str, Any]:
+def write_summary(records: list[dict[str, Any]], out_dir: str | Path, meta: dict[str, Any] | None = None) -> EvalSummary:
     """Write ``summary.json``, ``summary.md`` and ``success_by_object.png`` into ``out_dir``."""
     out = Path(out_dir)
     s = summarize(records, meta)

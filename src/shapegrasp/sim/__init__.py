@@ -2,19 +2,19 @@
 trial protocol. See ``docs/SIMULATION.md``. Evaluation runs that drive planners through it live in
 :mod:`shapegrasp.pipelines`."""
 
-from shapegrasp.sim.camera import CameraConfig, DepthView, full_cloud, render_depth
-from shapegrasp.sim.scene import Scene, SimConfig
-from shapegrasp.sim.trial import FAILURE_REASONS, TrialConfig, TrialResult, run_trial
+from shapegrasp._lazy import lazy_exports
 
-__all__ = [
-    "CameraConfig",
-    "DepthView",
-    "FAILURE_REASONS",
-    "Scene",
-    "SimConfig",
-    "TrialConfig",
-    "TrialResult",
-    "full_cloud",
-    "render_depth",
-    "run_trial",
-]
+_EXPORTS = {
+    "CameraConfig": "camera",
+    "DepthView": "camera",
+    "full_cloud": "camera",
+    "render_depth": "camera",
+    "Scene": "scene",
+    "SimConfig": "scene",
+    "FAILURE_REASONS": "trial",
+    "TrialConfig": "trial",
+    "TrialResult": "trial",
+    "run_trial": "trial",
+}
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

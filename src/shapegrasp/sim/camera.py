@@ -30,7 +30,8 @@ import trimesh
 
 from shapegrasp.data.objects import SimObject
 from shapegrasp.errors import ConfigError
-from shapegrasp.sim import poses
+from shapegrasp.geometry import quaternion as quat
+from shapegrasp.geometry import transforms as tf
 from shapegrasp.sim.scene import HAND_GROUP, Scene
 
 __all__ = ["CameraConfig", "DepthView", "camera_pose", "render_depth", "full_cloud"]
@@ -113,7 +114,7 @@ def camera_pose(target: np.ndarray, distance: float, elevation_deg: float, azimu
     right /= np.linalg.norm(right)
     down = np.cross(fwd, right)
     R = np.stack([right, down, fwd], axis=1)
-    return np.concatenate([pos, poses.mat_to_quat(R)])
+    return np.concatenate([pos, quat.from_rotmat(R)])
 
 
 def render_depth(
@@ -139,7 +140,7 @@ def render_depth(
     lo, hi = verts.min(0), verts.max(0)
     look = (lo + hi) / 2.0 if target is None else np.asarray(target, dtype=np.float64)
     T = camera_pose(look, cfg.distance, cfg.elevation, cfg.azimuth)
-    R = poses.quat_to_mat(T[3:])
+    R = quat.to_rotmat(T[3:])
     cx, cy = cfg.principal_point
     u, v = np.meshgrid(np.arange(cfg.width, dtype=np.float64), np.arange(cfg.height, dtype=np.float64))
     rays_cam = np.stack([(u - cx) / cfg.fx, (v - cy) / cfg.fy, np.ones_like(u)], axis=-1).reshape(-1, 3)  # (P, 3), z = 1
@@ -186,9 +187,7 @@ def render_depth(
     )
 
 
-def full_cloud(
-    obj: SimObject, n: int = 2048, pose: np.ndarray | None = None, seed: int = 0
-) -> np.ndarray:
+def full_cloud(obj: SimObject, n: int = 2048, pose: np.ndarray | None = None, seed: int = 0) -> np.ndarray:
     """``n`` points sampled uniformly on the object's outer surface.
 
     The surface is the union of the convex pieces: points of one piece that lie inside another, or
@@ -224,4 +223,4 @@ def full_cloud(
         P = np.concatenate([np.asarray(p.mesh.vertices) for p in obj.parts])
     idx = rng.choice(len(P), size=n, replace=len(P) < n)
     P = P[idx]
-    return poses.transform(pose, P) if pose is not None else P
+    return tf.transform_points(pose, P) if pose is not None else P

@@ -30,10 +30,11 @@ import numpy as np
 
 from shapegrasp.data.objects import SimObject
 from shapegrasp.errors import ConfigError, GripperError
+from shapegrasp.geometry import quaternion as quat
+from shapegrasp.geometry import transforms as tf
 from shapegrasp.grippers.description import GripperDescription
 from shapegrasp.grippers.gripper import Gripper
 from shapegrasp.grippers.model import PREFIX, ROOT, hand_spec, joint_qpos
-from shapegrasp.sim import poses
 
 __all__ = ["SimConfig", "Scene", "HAND_GROUP", "OBJECT_BODY", "TARGET_BODY", "TABLE_GEOM"]
 
@@ -73,7 +74,13 @@ class SimConfig:
     table_torsional: float = 0.002  # table torsional friction, m
     table_condim: int = 3  # object-table contacts: sliding friction only
     contact_solref: tuple[float, float] = (0.008, 1.0)  # contact (time constant s, damping ratio)
-    contact_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)  # contact impedance (d0, dwidth, width m, mid, power)
+    contact_solimp: tuple[float, float, float, float, float] = (
+        0.95,
+        0.99,
+        0.001,
+        0.5,
+        2.0,
+    )  # contact impedance (d0, dwidth, width m, mid, power)
     weld_solref: tuple[float, float] = (0.008, 1.0)  # mocap weld (time constant s, damping ratio)
     weld_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)  # mocap weld impedance
     coupling_solref: tuple[float, float] | None = None  # finger joint couplings (mimic joints); None: the hand model's (8 ms)
@@ -280,9 +287,7 @@ class Scene:
         self.actuated_qadr = np.array(
             [m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, PREFIX + j)] for j in self.actuated], dtype=int
         )
-        self.actuated_range = np.array(
-            [m.jnt_range[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, PREFIX + j)] for j in self.actuated]
-        )
+        self.actuated_range = np.array([m.jnt_range[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, PREFIX + j)] for j in self.actuated])
 
     # -- state ----------------------------------------------------------------------------------
     def get_state(self) -> np.ndarray:
@@ -402,8 +407,8 @@ class Scene:
             return self._settled[key]
         cfg, m, d = self.config, self.model, self.data
         mujoco.mj_resetData(m, d)
-        q = poses.yaw_quat(math.radians(key))
-        R = poses.quat_to_mat(q)
+        q = quat.yaw(math.radians(key))
+        R = quat.to_rotmat(q)
         v = self.object.vertices @ R.T
         lo, hi = v.min(0), v.max(0)
         pos = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2] + cfg.drop_clearance])
@@ -455,7 +460,7 @@ class Scene:
     # -- geometry of the settled object ---------------------------------------------------------
     def object_vertices_world(self) -> np.ndarray:
         """The object's hull vertices in the world frame at the current state."""
-        return poses.transform(self.object_pose(), self.object.vertices)
+        return tf.transform_points(self.object_pose(), self.object.vertices)
 
 
 def _subtree(body) -> list:

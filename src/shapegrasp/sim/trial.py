@@ -35,7 +35,9 @@ import mujoco
 import numpy as np
 
 from shapegrasp.errors import ConfigError
-from shapegrasp.sim import poses
+from shapegrasp.geometry import quaternion as quat
+from shapegrasp.geometry import transforms as tf
+from shapegrasp.planners.result import PREGRASP_DISTANCE
 from shapegrasp.sim.scene import Scene
 
 __all__ = ["TrialConfig", "TrialResult", "run_trial", "FAILURE_REASONS", "PHASES", "min_jerk"]
@@ -48,7 +50,7 @@ PHASES = ("pregrasp", "approach", "close", "lift", "hold", "shake")  # trajector
 class TrialConfig:
     """Timing and thresholds of one grasp trial (defaults: ~9.4 s simulated)."""
 
-    pregrasp_distance: float = 0.15  # m, waypoint back along the approach axis (thesis §4.4.3)
+    pregrasp_distance: float = PREGRASP_DISTANCE  # m, waypoint back along the approach axis (thesis §4.4.3)
     approach_time: float = 0.9  # s, pre-grasp to grasp (minimum jerk; mean speed 0.17 m/s)
     pause_before_close: float = 0.1  # s, let the hand settle at the grasp pose
     close_time: float = 0.5  # s, actuator targets ramp from the preshape to closed
@@ -241,7 +243,7 @@ def run_trial(
 
     def shift() -> tuple[float, float]:
         p = scene.object_pose()
-        return float(np.linalg.norm(p[:3] - obj0[:3])), math.degrees(poses.angle_between(p[3:], obj0[3:]))
+        return float(np.linalg.norm(p[:3] - obj0[:3])), math.degrees(quat.geodesic_angle(p[3:], obj0[3:]))
 
     def is_held() -> bool:
         touching, _ = scene.touching("hand", "object", max_dist=0.0)
@@ -258,7 +260,7 @@ def run_trial(
         if not st.stable:
             raise _Abort("unstable simulation", "the object did not settle stably on the table")
         # 1-2. preshape at the pre-grasp waypoint
-        pre = poses.back_off(grasp, cfg.pregrasp_distance)
+        pre = tf.back_off(grasp, cfg.pregrasp_distance)
         r.phase_id = 0
         scene.place_hand(pre, joints)
         open_ctrl = scene.data.ctrl[scene.actuator_ids].copy()
@@ -280,7 +282,7 @@ def run_trial(
             target = scene.target_pose()
             hand = scene.hand_pose()
             lag = float(np.linalg.norm(hand[:3] - target[:3]))
-            ang = math.degrees(poses.angle_between(hand[3:], target[3:]))
+            ang = math.degrees(quat.geodesic_angle(hand[3:], target[3:]))
             if lag > cfg.approach_lag or ang > cfg.approach_lag_angle:
                 raise _Abort("collision on approach", f"hand blocked {lag * 1000:.1f} mm / {ang:.1f} deg behind its command")
             hit, depth = scene.touching("hand", "table")
@@ -312,7 +314,11 @@ def run_trial(
         reach = np.clip(closed_ctrl, scene.actuated_range[:, 0], scene.actuated_range[:, 1])
         res.fingers_at_limit = bool(np.all(np.abs(q - reach)[closing] <= cfg.closed_tolerance * span[closing]))
         if not contact:
-            detail = "fingers closed to their limit without touching the object" if res.fingers_at_limit else "no finger touches the object after closing"
+            detail = (
+                "fingers closed to their limit without touching the object"
+                if res.fingers_at_limit
+                else "no finger touches the object after closing"
+            )
             raise _Abort("empty close", detail)
         t0 = tick("close", t0)
 
@@ -324,7 +330,7 @@ def run_trial(
         if not is_held():
             raise _Abort("slip on lift", "object not held after the lift")
         res.lifted = True
-        T_hand_obj0 = poses.compose(poses.invert(scene.hand_pose()), scene.object_pose())
+        T_hand_obj0 = tf.compose_poses(tf.invert_pose(scene.hand_pose()), scene.object_pose())
         state["T_hand_obj0"] = T_hand_obj0
 
         def still_held() -> None:
@@ -377,7 +383,7 @@ def run_trial(
     if np.isfinite(scene.data.qpos).all():
         res.object_rise = float(scene.object_pose()[2] - obj0[2])
         if "T_hand_obj0" in state:
-            T_hand_obj = poses.compose(poses.invert(scene.hand_pose()), scene.object_pose())
+            T_hand_obj = tf.compose_poses(tf.invert_pose(scene.hand_pose()), scene.object_pose())
             res.object_offset_change = float(np.linalg.norm(T_hand_obj[:3] - state["T_hand_obj0"][:3]))
         if res.object_shift_approach == 0.0 and r.phase_id >= 1:
             res.object_shift_approach, res.object_turn_approach = shift()
