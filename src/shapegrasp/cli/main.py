@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "shapegrasp.cli.gripper_cmd",
     "shapegrasp.cli.cloud_cmd",
     "shapegrasp.cli.plan_cmd",
+    "shapegrasp.cli.export_cmd",
     "shapegrasp.cli.sim_cmd",
     "shapegrasp.cli.energy_cmd",
     "shapegrasp.cli.compare_cmd",
