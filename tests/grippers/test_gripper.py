@@ -53,7 +53,7 @@ def test_preshapes_widen_in_order_for_franka():
 
 
 def test_builtin_names_and_tensors():
-    assert set(builtin_names()) == {"franka", "kg3", "barrett"}
+    assert set(builtin_names()) == {"franka", "kg3", "barrett", "robotiq85", "robotiq140"}  # the Robotiq hands need robosuite
     t = load_gripper("kg3").tensors()
     P = 3
     assert t.S.shape[0] == P and t.S_w.shape == t.S.shape[:2]

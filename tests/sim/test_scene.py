@@ -178,3 +178,15 @@ def test_unstable_state_is_detected(box_scene):
     assert "runaway" in scene.unstable()
     scene.reset(0.0)
     assert scene.unstable() is None
+
+
+@pytest.mark.parametrize("gripper", GRIPPERS)
+def test_scene_excludes_no_contacts_of_the_builtin_hands(gripper, box_scene):
+    """Only hand bodies that overlap at a preshape get their contacts excluded; the built-in hands
+    have none, so their scenes are what they were (MuJoCo's parent-child filter and the models'
+    own exclusions aside)."""
+    from shapegrasp.grippers.model import hand_model
+
+    scene = box_scene(gripper)
+    assert scene.self_overlaps == []
+    assert scene.model.nexclude == hand_model(scene.description).nexclude

@@ -7,7 +7,7 @@ import json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("grippers", help="list the built-in grippers")
+    p = sub.add_parser("grippers", help="list the built-in grippers (building any not built yet)")
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     p.set_defaults(func=cmd_list)
 
@@ -21,10 +21,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_list(args: argparse.Namespace) -> int:
     from shapegrasp.grippers.cache import read_summary
-    from shapegrasp.grippers.description import builtin_names, load_description
+    from shapegrasp.grippers.description import builtin_available, builtin_names, load_description
 
     rows = []
     for name in builtin_names():
+        missing = builtin_available(name)
+        if missing is not None:
+            # a built-in whose model lives in an optional package that is not installed
+            desc = load_description(name)
+            rows.append({"name": name, "available": False, "install": missing, "model": desc.model})
+            continue
         # The summary of the cached build answers without torch or MuJoCo; a gripper not built yet
         # is built now (once, a few seconds).
         row = read_summary(load_description(name))
@@ -32,12 +38,15 @@ def cmd_list(args: argparse.Namespace) -> int:
             from shapegrasp.grippers.gripper import load_gripper
 
             row = load_gripper(name).summary()
-        rows.append({k: row[k] for k in ("name", "preshapes", "max_opening_m", "model")})
+        rows.append({"available": True, **{k: row[k] for k in ("name", "preshapes", "max_opening_m", "model")}})
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
         for r in rows:
-            print(f"{r['name']:<8} {len(r['preshapes']):>2} preshapes  opening <= {r['max_opening_m'] * 100:.1f} cm  ({r['model']})")
+            if not r["available"]:
+                print(f"{r['name']:<10} not installed: {r['install']}")
+                continue
+            print(f"{r['name']:<10} {len(r['preshapes']):>2} preshapes  opening <= {r['max_opening_m'] * 100:.1f} cm  ({r['model']})")
     return 0
 
 
@@ -49,5 +58,12 @@ def cmd_show(args: argparse.Namespace) -> int:
     path = draw_gripper(g, args.png)
     for p in g.preshapes:
         print(f"{p.name:<10} G={len(p.points_G):>5} S={len(p.points_S):>4} TCP=({p.tcp[0]:+.3f}, {p.tcp[1]:+.3f}, {p.tcp[2]:+.3f}) m")
+    for p in g.preshapes:
+        if p.self_contacts:
+            pairs = ", ".join(f"{c.body1}/{c.body2} {c.depth * 1000:.1f} mm" for c in p.self_contacts)
+            print(f"{p.name:<10} self-collisions: {pairs}")
+    if any(p.self_contacts for p in g.preshapes):
+        print("(parts of the hand that overlap at a preshape; the simulator ignores contacts between them)")
+    print(f"built in {g.build_seconds:.1f} s" + (" (cached)" if g.from_cache else ""))
     print(f"wrote {path}")
     return 0

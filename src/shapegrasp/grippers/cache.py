@@ -17,7 +17,7 @@ from shapegrasp.paths import cache_dir
 
 __all__ = ["BUILD_VERSION", "build_key", "arrays_path", "summary_path", "read_summary", "write_summary"]
 
-BUILD_VERSION = 7  # bump when the derived data changes meaning
+BUILD_VERSION = 8  # bump when the derived data changes meaning (8: self-contacts at each preshape)
 
 
 def build_key(desc: GripperDescription) -> str:

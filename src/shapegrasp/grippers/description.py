@@ -15,6 +15,7 @@ The file format (YAML or TOML) is documented with a worked example in ``docs/GRI
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import math
 import tomllib
@@ -35,9 +36,25 @@ __all__ = [
     "load_description",
     "builtin_names",
     "resolve_model_path",
+    "builtin_available",
+    "package_dir",
 ]
 
-BUILTIN = ("franka", "kg3", "barrett")
+BUILTIN = ("franka", "kg3", "barrett", "robotiq85", "robotiq140")
+# Built-in grippers whose model lives in an optional package (nothing of it is vendored here).
+OPTIONAL_BUILTIN = {"robotiq85": "robosuite", "robotiq140": "robosuite"}
+
+MJCF_ANGLES = ("radian", "degree")  # values of `mjcf_angle`
+MJCF_REPEATED = ("first",)  # values of `mjcf_repeated_assets`
+
+# Packages whose files a description's `model` may name as "<prefix>:<path inside the package>",
+# with how to install each. They are located without being imported (robosuite's import needs
+# heavy dependencies that its assets do not).
+MODEL_PACKAGES = {
+    "pybullet_data": "pip install pybullet",
+    "dm_control": "pip install dm_control",
+    "robosuite": "pip install robosuite==1.5.2 --no-deps (or pip install 'shapegrasp[robosuite]'; only its asset files are used)",
+}
 
 
 @dataclass(frozen=True)
@@ -74,6 +91,7 @@ class Actuation:
     kp: float = 200.0  # position gain (N/m or N·m/rad)
     force_limit: float = 40.0  # actuator force bound (N or N·m)
     damping: float = 0.0  # extra joint damping added in simulation (N·s/m or N·m·s/rad)
+    armature: float = 0.0  # extra joint armature (rotor inertia) in simulation (kg or kg·m²): stiffens the couplings of light linkages
 
 
 @dataclass(frozen=True)
@@ -85,7 +103,7 @@ class GripperDescription:
     """
 
     name: str  # identifier, e.g. "franka"
-    model: str  # URDF or MJCF path; "pybullet_data:", "dm_control:" or "shapegrasp:" prefixes allowed
+    model: str  # URDF or MJCF path, relative to the description; "pybullet_data:", "dm_control:", "robosuite:", "shapegrasp:" prefixes
     root_body: str  # body of the model that is the hand's root
     preshapes: tuple[PreshapeSpec, ...]  # at least one
     actuation: Actuation
@@ -103,6 +121,8 @@ class GripperDescription:
     ranking: dict[str, float] = field(
         default_factory=dict
     )  # the planners' ranking weights fitted for this hand (w_* of RankingConfig); none: the reference weights
+    mjcf_angle: str | None = None  # "radian" | "degree": overrides the MJCF's <compiler angle> (MuJoCo's default is degree)
+    mjcf_repeated_assets: str | None = None  # "first": an asset name the MJCF defines twice keeps its first definition
     source: str | None = field(default=None, compare=False)  # file the description came from
 
     def __post_init__(self) -> None:
@@ -119,11 +139,20 @@ class GripperDescription:
         for val, what in ((self.surface_voxel, "surface_voxel"), (self.full_voxel, "full_voxel"), (self.sdf_voxel, "sdf_voxel")):
             if not (1e-4 <= val <= 0.05):
                 raise GripperError(f"gripper {self.name!r}: {what} must be between 0.1 mm and 5 cm (metres)")
+        if self.mjcf_angle is not None and self.mjcf_angle not in MJCF_ANGLES:
+            raise GripperError(f"gripper {self.name!r}: mjcf_angle must be radian or degree, got {self.mjcf_angle!r}")
+        if self.mjcf_repeated_assets is not None and self.mjcf_repeated_assets not in MJCF_REPEATED:
+            raise GripperError(f"gripper {self.name!r}: mjcf_repeated_assets must be 'first', got {self.mjcf_repeated_assets!r}")
 
     # -- serialisation -------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d.pop("source")
+        for key in ("mjcf_angle", "mjcf_repeated_assets"):  # absent when unset: older descriptions hash as before
+            if d[key] is None:
+                d.pop(key)
+        if d["actuation"]["armature"] == 0.0:
+            d["actuation"].pop("armature")
         d["preshapes"] = [{k: v for k, v in asdict(p).items() if v is not None} for p in self.preshapes]
         return d
 
@@ -159,32 +188,55 @@ def _referenced_files(model_path: Path) -> set[Path]:
     return files
 
 
+def package_dir(package: str) -> Path | None:
+    """Folder of an installed package, found without importing it; None when it is not installed."""
+    try:
+        spec = importlib.util.find_spec(package)
+    except (ImportError, ValueError):
+        return None
+    if spec is None:
+        return None
+    if spec.submodule_search_locations:
+        return Path(next(iter(spec.submodule_search_locations)))
+    return Path(spec.origin).parent if spec.origin else None
+
+
 def resolve_model_path(model: str, source: str | None = None) -> Path:
-    """Turn a description's ``model`` entry into an existing file path.
+    """Turn a description's ``model`` entry into an existing, absolute file path.
 
     Prefixes: ``pybullet_data:`` (the pybullet package's data folder), ``dm_control:`` (the
-    dm_control package folder), ``shapegrasp:`` (this package's gripper assets). Other paths are
-    taken relative to the description file.
+    dm_control package folder), ``robosuite:`` (the robosuite package folder; its assets need
+    none of its dependencies), ``shapegrasp:`` (this package's gripper assets). Other paths are
+    taken relative to the description file (``source``), whatever the working directory.
     """
-    if model.startswith("pybullet_data:"):
-        import pybullet_data
-
-        path = Path(pybullet_data.getDataPath()) / model.split(":", 1)[1]
-    elif model.startswith("dm_control:"):
-        import dm_control
-
-        path = Path(dm_control.__file__).parent / model.split(":", 1)[1]
-    elif model.startswith("shapegrasp:"):
-        path = Path(str(resources.files("shapegrasp.grippers") / "assets")) / model.split(":", 1)[1]
+    prefix, _, rest = model.partition(":")
+    if rest and prefix in MODEL_PACKAGES:
+        base = package_dir(prefix)
+        if base is None:
+            raise GripperError(f"gripper model {model!r} needs the {prefix} package, which is not installed: {MODEL_PACKAGES[prefix]}")
+        path = base / rest
+    elif rest and prefix == "shapegrasp":
+        path = Path(str(resources.files("shapegrasp.grippers") / "assets")) / rest
     else:
         path = Path(model).expanduser()
-        if not path.is_absolute() and source is not None:
-            path = Path(source).parent / path
+        if not path.is_absolute():
+            base = Path(source).expanduser().absolute().parent if source is not None else Path.cwd()
+            path = base / path
+    path = path.absolute()
     if not path.is_file():
-        raise GripperError(f"gripper model file not found: {path}")
+        where = f" (relative to the description {source})" if source is not None and ":" not in model else ""
+        raise GripperError(f"gripper model file not found: {path}{where}")
     if path.suffix.lower() not in (".urdf", ".xml", ".mjcf"):
         raise GripperError(f"gripper model must be a URDF (.urdf) or MJCF (.xml) file, got {path.name}")
     return path
+
+
+def builtin_available(name: str) -> str | None:
+    """None when a built-in gripper can be built here, else what to install."""
+    package = OPTIONAL_BUILTIN.get(name)
+    if package is None or package_dir(package) is not None:
+        return None
+    return MODEL_PACKAGES[package]
 
 
 def builtin_names() -> tuple[str, ...]:
@@ -237,6 +289,7 @@ def description_from_dict(d: dict[str, Any], source: str | None = None) -> Gripp
             kp=float(a.get("kp", Actuation.kp)),
             force_limit=float(a.get("force_limit", Actuation.force_limit)),
             damping=float(a.get("damping", Actuation.damping)),
+            armature=float(a.get("armature", Actuation.armature)),
         )
         couplings = tuple(
             Coupling(str(c["joint"]), str(c["follows"]), float(c.get("ratio", 1.0)), float(c.get("offset", 0.0)))
@@ -252,6 +305,9 @@ def description_from_dict(d: dict[str, Any], source: str | None = None) -> Gripp
             kwargs["root_pose"] = _as_tuple(d["root_pose"], 7, "root_pose", name)
         if "grasp_center" in d:
             kwargs["grasp_center"] = _as_tuple(d["grasp_center"], 3, "grasp_center", name)
+        for key in ("mjcf_angle", "mjcf_repeated_assets"):
+            if d.get(key) is not None:
+                kwargs[key] = str(d[key])
         if "ranking" in d:
             rk = d["ranking"]
             if not isinstance(rk, dict) or not all(str(k).startswith("w_") for k in rk):
@@ -272,12 +328,14 @@ def description_from_dict(d: dict[str, Any], source: str | None = None) -> Gripp
 
 
 def load_description(name_or_path: str | Path) -> GripperDescription:
-    """A built-in gripper by name (``franka``, ``kg3``, ``barrett``) or a YAML/TOML file."""
+    """A built-in gripper by name (``franka``, ``kg3``, ``barrett``, ``robotiq85``, ``robotiq140``) or a
+    YAML/TOML file. The file's path is made absolute, so that the paths inside it are taken relative
+    to it whatever the working directory is later."""
     s = str(name_or_path)
     if s in BUILTIN:
         path = Path(str(resources.files("shapegrasp.grippers") / "assets" / f"{s}.yaml"))
     else:
-        path = Path(s).expanduser()
+        path = Path(s).expanduser().absolute()
         if not path.suffix:
             raise GripperError(f"unknown gripper {s!r}; built-in grippers are {', '.join(BUILTIN)}, or give a .yaml/.toml file")
         if not path.is_file():

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,7 +35,7 @@ from shapegrasp.geometry.cloud import farthest_point_indices, voxel_downsample
 from shapegrasp.geometry.grid import GridSpec, trilinear
 from shapegrasp.grippers.cache import BUILD_VERSION, arrays_path, build_key, read_summary, write_summary
 from shapegrasp.grippers.description import GripperDescription, load_description
-from shapegrasp.grippers.model import PREFIX, GeomPart, hand_model, joint_qpos, preshape_parts
+from shapegrasp.grippers.model import PREFIX, GeomPart, SelfContact, geom_hulls, hand_model, joint_qpos, preshape_parts, self_contacts
 from shapegrasp.grippers.sdf import compose_preshape_sdf, hull_planes, part_sdf_grid, segment_hits_hull
 
 __all__ = ["Preshape", "Gripper", "GripperTensors", "load_gripper"]
@@ -64,6 +66,9 @@ class Preshape:
     sweep_points: np.ndarray = field(
         default_factory=lambda: np.zeros((0, 3))
     )  # (Nw, 3) hull vertices of the hand closing from here (SWEEP_FRACTIONS)
+    self_contacts: list[SelfContact] = field(
+        default_factory=list
+    )  # bodies of the hand that overlap here (grippers.model.self_contacts); the simulator ignores their contacts
 
 
 @dataclass
@@ -132,7 +137,12 @@ class Gripper:
             "preshapes": [p.name for p in self.preshapes],
             "max_opening_m": round(self.max_opening, 4),
             "model": self.description.model,
+            "self_contacts": {p.name: [[c.body1, c.body2, round(c.depth, 5)] for c in p.self_contacts] for p in self.preshapes},
         }
+
+    def self_contact_pairs(self) -> set[tuple[str, str]]:
+        """Body pairs (names without the ``hand/`` prefix) that overlap at some preshape."""
+        return {(c.body1, c.body2) for p in self.preshapes for c in p.self_contacts}
 
     def tensors(
         self, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32, max_inner: int | None = None
@@ -242,9 +252,25 @@ def _surface(parts: list[GeomPart], voxel: float, seed: int) -> tuple[np.ndarray
     for k, part in enumerate(parts):
         n, d = hull_planes(part.hull)
         local = tf.inverse_transform_points(part.pose, P)
-        inside = (local @ n.T - d).max(axis=1) < -0.5e-3
-        keep &= ~(inside & (O != k))
+        # only points within the part's bounding box can be inside it
+        lo, hi = part.hull.bounds
+        near = np.nonzero(np.all((local > lo) & (local < hi), axis=1) & (O != k))[0]
+        inside = (local[near] @ n.T - d).max(axis=1) < -0.5e-3
+        keep[near[inside]] = False
     return voxel_downsample(P[keep], voxel, N[keep])
+
+
+def _segments_cross_box(start: np.ndarray, ends: np.ndarray, lo: np.ndarray, hi: np.ndarray, pad: float = 1e-6) -> np.ndarray:
+    """Whether the segments ``start -> ends[i]`` meet the box ``[lo, hi]`` grown by ``pad`` (slab test)."""
+    v = ends - start
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0 = (lo - pad - start) / v
+        t1 = (hi + pad - start) / v
+    tmin = np.where(v == 0, np.where((start >= lo - pad) & (start <= hi + pad), -np.inf, np.inf), np.minimum(t0, t1))
+    tmax = np.where(v == 0, np.where((start >= lo - pad) & (start <= hi + pad), np.inf, -np.inf), np.maximum(t0, t1))
+    enter = np.maximum(tmin.max(axis=1), 0.0)
+    leave = np.minimum(tmax.min(axis=1), 1.0)
+    return enter <= leave
 
 
 def _inner_surface(
@@ -261,13 +287,15 @@ def _inner_surface(
         if (local_c @ n.T - d).max() < 0:
             raise GripperError(f"grasp centre {center.tolist()} lies inside part {part.name!r}")
         local_p = tf.inverse_transform_points(part.pose, pts[mask])
-        hit = segment_hits_hull(part.hull, local_c, local_p, stop_before=1.5e-3)
+        # only segments that cross the part's bounding box can pass through the part
         idx = np.nonzero(mask)[0]
-        mask[idx[hit]] = False
+        cross = np.nonzero(_segments_cross_box(local_c, local_p, *part.hull.bounds))[0]
+        hit = segment_hits_hull(part.hull, local_c, local_p[cross], stop_before=1.5e-3)
+        mask[idx[cross[hit]]] = False
     return mask
 
 
-def _closing_sweep(model, desc: GripperDescription, joints: dict[str, float]) -> np.ndarray:
+def _closing_sweep(model, desc: GripperDescription, joints: dict[str, float], hulls=None) -> np.ndarray:
     """Extreme points of the hand as it closes from ``joints``: the hull vertices of its parts at
     each of :data:`SWEEP_FRACTIONS` of the way from the preshape to the closed targets (clipped to
     the joint ranges; coupled joints follow, driven joints without a target hold)."""
@@ -282,69 +310,154 @@ def _closing_sweep(model, desc: GripperDescription, joints: dict[str, float]) ->
             lo, hi = model.jnt_range[jid] if model.jnt_limited[jid] else (-np.inf, np.inf)
             start = joints.get(j, float(model.qpos0[model.jnt_qposadr[jid]]))
             q[j] = float(np.clip(start + f * (target - start), lo, hi))
-        parts = preshape_parts(model, joint_qpos(model, desc, q))
+        parts = preshape_parts(model, joint_qpos(model, desc, q), hulls)
         out.append(np.concatenate([tf.transform_points(pt.pose, np.asarray(pt.hull.vertices)) for pt in parts]))
     # the lowest point of a posed hand is a vertex of this hull, whatever the pose
     return np.asarray(trimesh.convex.convex_hull(np.concatenate(out)).vertices)
 
 
-def _build(desc: GripperDescription) -> Gripper:
+PROGRESS_DELAY = 2.0  # s: a build that takes longer shows a progress bar on stderr
+
+
+@contextmanager
+def _one_torch_thread():
+    """Run the build's tensor work on one thread: it is many small element-wise passes, where
+    intra-op threads only add synchronisation (on a busy 2-core machine they made the SDF
+    composition twenty times slower); the results are the same."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
+PARALLEL_PARTS = 6  # distinct part shapes from which their SDF grids are built in parallel processes
+PARALLEL_FACES = 200  # ... counting the parts whose hull has more faces than this
+
+
+def _part_grid_task(vertices: np.ndarray, faces: np.ndarray, voxel: float) -> object:
+    return part_sdf_grid(trimesh.Trimesh(vertices, faces, process=False), voxel, margin=SDF_BAND)
+
+
+def _build_processes(n_tasks: int) -> int:
+    """How many processes build part grids: one per core (at most 4) for a hand of many large
+    parts, on a platform that can fork, outside a daemonic worker (which may not have children);
+    else 1, in this process."""
+    import multiprocessing as mp
+
+    if n_tasks < PARALLEL_PARTS or "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
+        return 1
+    return max(1, min(4, os.cpu_count() or 1, n_tasks))
+
+
+def _part_grids(shapes: dict[str, GeomPart], voxel: float, bar) -> dict:
+    """SDF grid of every distinct part shape. The grids of a hand of many large parts are built on
+    every core (each grid is one independent task; the result is the same as building them in turn)."""
+    big = [k for k, p in shapes.items() if len(p.hull.faces) > PARALLEL_FACES]
+    workers = _build_processes(len(big))
+    grids = {}
+    if workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as pool:
+            futures = {
+                pool.submit(_part_grid_task, np.asarray(shapes[k].hull.vertices), np.asarray(shapes[k].hull.faces), voxel): k for k in big
+            }
+            for key, part in shapes.items():  # the small ones meanwhile, here
+                if key not in big:
+                    grids[key] = part_sdf_grid(part.hull, voxel, margin=SDF_BAND)
+                    bar.update()
+            for fut in as_completed(futures):
+                grids[futures[fut]] = fut.result()
+                bar.set_postfix_str(f"SDF of {shapes[futures[fut]].name}", refresh=False)
+                bar.update()
+        return {k: grids[k] for k in shapes}
+    for key, part in shapes.items():
+        bar.set_postfix_str(f"SDF of {part.name}", refresh=False)
+        grids[key] = part_sdf_grid(part.hull, voxel, margin=SDF_BAND)
+        bar.update()
+    return grids
+
+
+def _build(desc: GripperDescription, progress: bool = True) -> Gripper:
+    from tqdm import tqdm
+
     t0 = time.perf_counter()
     model = hand_model(desc)
-    part_grids = {}
+    hulls = geom_hulls(model)  # each part's hull once, shared by every pose
     posed: list[tuple[list[GeomPart], np.ndarray]] = []
     for spec_p in desc.preshapes:
         qpos = joint_qpos(model, desc, spec_p.joints)
-        parts = preshape_parts(model, qpos)
-        posed.append((parts, qpos))
+        posed.append((preshape_parts(model, qpos, hulls), qpos))
+    shapes: dict[str, GeomPart] = {}  # each distinct part shape, in order of appearance
+    for parts, _ in posed:
         for part in parts:
-            if part.key not in part_grids:
-                part_grids[part.key] = part_sdf_grid(part.hull, desc.sdf_voxel, margin=SDF_BAND)
+            shapes.setdefault(part.key, part)
+    P = len(desc.preshapes)
+    bar = tqdm(
+        total=len(shapes) + 2 * P,
+        desc=f"building gripper {desc.name}",
+        unit="step",
+        delay=PROGRESS_DELAY,
+        disable=not progress,
+        file=sys.stderr,
+        dynamic_ncols=True,
+        leave=False,
+    )
+    with bar, _one_torch_thread():
+        part_grids = _part_grids(shapes, desc.sdf_voxel, bar)
 
-    pres: list[Preshape] = []
-    all_pts = []
-    for i, (spec_p, (parts, _)) in enumerate(zip(desc.preshapes, posed)):
-        G, nG = _surface(parts, desc.full_voxel, seed=i)
-        Sd, nSd = _surface(parts, desc.surface_voxel, seed=100 + i)
-        center = np.asarray(spec_p.grasp_center or desc.grasp_center, dtype=np.float64)
-        mask = _inner_surface(parts, Sd, nSd, center, desc.inner_cos, desc.inner_max_distance)
-        if mask.sum() < 8:
-            raise GripperError(
-                f"gripper {desc.name!r} preshape {spec_p.name!r}: only {int(mask.sum())} inner-surface points; "
-                "check grasp_center, inner_cos and inner_max_distance"
+        pres: list[Preshape] = []
+        all_pts = []
+        for i, (spec_p, (parts, qpos)) in enumerate(zip(desc.preshapes, posed)):
+            bar.set_postfix_str(f"surfaces of {spec_p.name}", refresh=False)
+            G, nG = _surface(parts, desc.full_voxel, seed=i)
+            Sd, nSd = _surface(parts, desc.surface_voxel, seed=100 + i)
+            center = np.asarray(spec_p.grasp_center or desc.grasp_center, dtype=np.float64)
+            mask = _inner_surface(parts, Sd, nSd, center, desc.inner_cos, desc.inner_max_distance)
+            if mask.sum() < 8:
+                raise GripperError(
+                    f"gripper {desc.name!r} preshape {spec_p.name!r}: only {int(mask.sum())} inner-surface points; "
+                    "check grasp_center, inner_cos and inner_max_distance"
+                )
+            S, nS = Sd[mask], nSd[mask]
+            # extreme points of the hand: the hull of the parts' own hull vertices (exact, and far
+            # fewer than the hull of the sampled cloud)
+            part_verts = np.concatenate([tf.transform_points(pt.pose, np.asarray(pt.hull.vertices)) for pt in parts])
+            hull_pts = np.asarray(trimesh.convex.convex_hull(part_verts).vertices)
+            sweep = _closing_sweep(model, desc, spec_p.joints, hulls)
+            pres.append(
+                Preshape(
+                    name=spec_p.name,
+                    index=i,
+                    joints=dict(spec_p.joints),
+                    points_G=G,
+                    normals_G=nG,
+                    points_S=S,
+                    normals_S=nS,
+                    tcp=S.mean(axis=0),
+                    grasp_center=center,
+                    hull_points=hull_pts,
+                    sdf=np.zeros(0, dtype=np.float32),
+                    part_poses={p.name: p.pose for p in parts},
+                    sweep_points=sweep,
+                    self_contacts=self_contacts(model, qpos),
+                )
             )
-        S, nS = Sd[mask], nSd[mask]
-        # extreme points of the hand: the hull of the parts' own hull vertices (exact, and far
-        # fewer than the hull of the sampled cloud)
-        part_verts = np.concatenate([tf.transform_points(pt.pose, np.asarray(pt.hull.vertices)) for pt in parts])
-        hull_pts = np.asarray(trimesh.convex.convex_hull(part_verts).vertices)
-        sweep = _closing_sweep(model, desc, spec_p.joints)
-        pres.append(
-            Preshape(
-                name=spec_p.name,
-                index=i,
-                joints=dict(spec_p.joints),
-                points_G=G,
-                normals_G=nG,
-                points_S=S,
-                normals_S=nS,
-                tcp=S.mean(axis=0),
-                grasp_center=center,
-                hull_points=hull_pts,
-                sdf=np.zeros(0, dtype=np.float32),
-                part_poses={p.name: p.pose for p in parts},
-                sweep_points=sweep,
-            )
-        )
-        all_pts.append(G)
-    allp = np.concatenate(all_pts)
-    sdf_grid = GridSpec.around(allp.min(0), allp.max(0), desc.sdf_voxel, desc.sdf_margin)
-    for p, (parts, _) in zip(pres, posed):
-        p.sdf = compose_preshape_sdf([(part_grids[pt.key], pt.pose) for pt in parts], sdf_grid)
-    # Nearest inner-surface point for the collision gradient: a coarser grid is plenty.
-    nn_grid = GridSpec.around(allp.min(0), allp.max(0), 2 * desc.sdf_voxel, desc.sdf_margin)
-    centers = nn_grid.cell_centers().reshape(-1, 3).numpy()
-    nn = np.stack([cKDTree(p.points_S).query(centers)[1].reshape(nn_grid.shape[::-1]).astype(np.int32) for p in pres])
+            all_pts.append(G)
+            bar.update()
+        allp = np.concatenate(all_pts)
+        sdf_grid = GridSpec.around(allp.min(0), allp.max(0), desc.sdf_voxel, desc.sdf_margin)
+        for p, (parts, _) in zip(pres, posed):
+            bar.set_postfix_str(f"SDF of {p.name}", refresh=False)
+            p.sdf = compose_preshape_sdf([(part_grids[pt.key], pt.pose) for pt in parts], sdf_grid)
+            bar.update()
+        # Nearest inner-surface point for the collision gradient: a coarser grid is plenty.
+        nn_grid = GridSpec.around(allp.min(0), allp.max(0), 2 * desc.sdf_voxel, desc.sdf_margin)
+        centers = nn_grid.cell_centers().reshape(-1, 3).numpy()
+        nn = np.stack([cKDTree(p.points_S).query(centers)[1].reshape(nn_grid.shape[::-1]).astype(np.int32) for p in pres])
     return Gripper(desc, pres, sdf_grid, nn_grid, nn, build_seconds=time.perf_counter() - t0)
 
 
@@ -368,7 +481,14 @@ def _save(g: Gripper, path: Path) -> None:
             arrays[f"{p.index}/{a}"] = getattr(p, a)
         for k, v in p.part_poses.items():
             arrays[f"{p.index}/part/{k}"] = v
-        meta["preshapes"].append({"name": p.name, "joints": p.joints, "parts": list(p.part_poses)})
+        meta["preshapes"].append(
+            {
+                "name": p.name,
+                "joints": p.joints,
+                "parts": list(p.part_poses),
+                "self_contacts": [[c.body1, c.body2, c.depth] for c in p.self_contacts],
+            }
+        )
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
@@ -386,9 +506,10 @@ def _load(desc: GripperDescription, path: Path) -> Gripper | None:
             for i, pm in enumerate(meta["preshapes"]):
                 kw = {a: z[f"{i}/{a}"] for a in _ARRAYS}
                 poses = {k: z[f"{i}/part/{k}"] for k in pm["parts"]}
-                pres.append(Preshape(name=pm["name"], index=i, joints=pm["joints"], part_poses=poses, **kw))
+                contacts = [SelfContact(str(a), str(b), float(d)) for a, b, d in pm["self_contacts"]]
+                pres.append(Preshape(name=pm["name"], index=i, joints=pm["joints"], part_poses=poses, self_contacts=contacts, **kw))
             nn = z["nn_index"]
-    except (OSError, KeyError, ValueError):
+    except (OSError, KeyError, ValueError, TypeError):
         return None
     return Gripper(
         desc,
@@ -404,10 +525,12 @@ def _load(desc: GripperDescription, path: Path) -> Gripper | None:
 _MEMO: dict[str, Gripper] = {}
 
 
-def load_gripper(name_or_desc: str | Path | GripperDescription, use_cache: bool = True) -> Gripper:
+def load_gripper(name_or_desc: str | Path | GripperDescription, use_cache: bool = True, progress: bool = True) -> Gripper:
     """Load a gripper by built-in name, description file, or description object.
 
-    Derived data is read from the on-disk cache when present, else built (a few seconds) and cached.
+    Derived data is read from the on-disk cache when present, else built (a few seconds; a build
+    that takes longer than :data:`PROGRESS_DELAY` shows a progress bar on stderr unless
+    ``progress`` is off) and cached.
     """
     desc = name_or_desc if isinstance(name_or_desc, GripperDescription) else load_description(name_or_desc)
     key = build_key(desc)
@@ -416,7 +539,7 @@ def load_gripper(name_or_desc: str | Path | GripperDescription, use_cache: bool 
     path = arrays_path(desc)
     g = _load(desc, path) if use_cache and path.is_file() else None
     if g is None:
-        g = _build(desc)
+        g = _build(desc, progress=progress)
         if use_cache:
             try:
                 _save(g, path)

@@ -6,7 +6,9 @@ One :class:`Scene` is composed with :class:`mujoco.MjSpec` from
   planner compiles for its point clouds and SDFs, so both see the same meshes at the same poses.
   Its flange body ``gripper`` gets a free joint, gravity compensation, and a weld to the mocap
   body ``hand_target``: the hand is driven by moving the mocap body, pushes back on contact, and
-  keeps its real finger joints and position actuators;
+  keeps its real finger joints and position actuators. Contacts between hand bodies that already
+  overlap at a preshape (``Gripper.self_contact_pairs``, e.g. a linkage whose closing pin the
+  model lacks) are excluded, so the hand does not fight itself;
 * a table plane at z = 0;
 * the object as a free body ``object`` of convex geoms (mesh hulls or exact primitives) with its
   library mass.
@@ -34,7 +36,7 @@ from shapegrasp.geometry import quaternion as quat
 from shapegrasp.geometry import transforms as tf
 from shapegrasp.grippers.description import GripperDescription
 from shapegrasp.grippers.gripper import Gripper
-from shapegrasp.grippers.model import PREFIX, ROOT, hand_spec, joint_qpos
+from shapegrasp.grippers.model import PREFIX, ROOT, hand_spec, joint_qpos, preshape_self_contacts
 
 __all__ = ["SimConfig", "Scene", "HAND_GROUP", "OBJECT_BODY", "TARGET_BODY", "TABLE_GEOM"]
 
@@ -135,6 +137,11 @@ class Scene:
         self.object = obj
         self.description = gripper.description if isinstance(gripper, Gripper) else gripper
         self.config = config or SimConfig()
+        # Bodies of the hand that overlap at a preshape: their contacts are excluded (see _compose).
+        if isinstance(gripper, Gripper):
+            self.self_overlaps = sorted(gripper.self_contact_pairs())
+        else:
+            self.self_overlaps = sorted({(c.body1, c.body2) for cs in preshape_self_contacts(self.description).values() for c in cs})
         self.spec = self._compose()
         try:
             self.model = self.spec.compile()
@@ -182,6 +189,14 @@ class Scene:
             for eq in spec.equalities:
                 if eq.type == mujoco.mjtEq.mjEQ_JOINT:
                     eq.solref = list(cfg.coupling_solref)
+        # Hand bodies that already overlap at a preshape meet where the real hand has a joint or a
+        # cover (a four-bar linkage whose closing joint the model lacks, say): contacts between
+        # them would make the hand fight itself, so they are excluded. MuJoCo already ignores a
+        # parent against its child, and the model's own <exclude> pairs come along; parts that
+        # only meet as the hand closes (fingertips on each other, fingers on the palm) still
+        # collide. The Franka, KG3 and Barrett hands have no such pairs (their scenes are unchanged).
+        for b1, b2 in self.self_overlaps:
+            spec.add_exclude(bodyname1=PREFIX + b1, bodyname2=PREFIX + b2)
         root = spec.body(ROOT)
         root.add_freejoint(name="hand_free")
         if cfg.hand_gravcomp:
