@@ -25,21 +25,6 @@ def hull_planes(hull: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
     return n, d
 
 
-def _edge_planes(tris: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """In-plane outward unit normals ``(F, 3, 3)`` of each triangle's edges and their offsets ``(F, 3)``.
-
-    ``p · m - o`` is the signed distance from ``p``'s projection on the face plane to the edge's
-    line, positive on the side away from the triangle.
-    """
-    a = tris
-    b = np.roll(tris, -1, axis=1)  # edges (v0 v1), (v1 v2), (v2 v0)
-    opposite = np.roll(tris, -2, axis=1)
-    m = np.cross(b - a, normals[:, None, :])
-    m /= np.maximum(np.linalg.norm(m, axis=2, keepdims=True), 1e-18)
-    m *= np.where(np.einsum("fei,fei->fe", m, opposite - a) > 0, -1.0, 1.0)[:, :, None]  # away from the third vertex
-    return m, np.einsum("fei,fei->fe", m, a)
-
-
 DENSE_FACES = 48  # hulls with at most this many faces: convex_sdf measures every point against every face at once
 SDF_BLOCK = 0.01  # m, side of the cubes of points that convex_sdf treats together for larger hulls
 

@@ -16,22 +16,7 @@ every method is given exactly the same clouds. Each method writes its own resuma
 * ``diversity.png`` — Figure 5.6: translation against rotation diversity per group;
 * ``timing.png`` — planning time per method, and its mean per planner stage.
 
-**Diversity** (thesis §5.4.2: "the mean pairwise distance between each successful grasp pose, using
-standard deviation for translation and dot product for rotation; the rotation term is weighted by
-translation distance"). For the ``n >= 2`` grasps a method executed in one group (object × yaw ×
-camera elevation: one chosen grasp per trial), with TCP positions ``p_i`` (flange pose composed
-with the preshape's TCP, harness frame) and unit quaternions ``q_i``:
-
-* translation diversity ``D_t = sqrt(1/n Σ_i ||p_i − p̄||²) = sqrt(1/(2n²) Σ_i Σ_j ||p_i − p_j||²)``,
-  metres — the standard deviation of the positions (root of the covariance trace);
-* rotation diversity ``D_r = 2/(n(n−1)) Σ_{i<j} w_ij (1 − |q_i · q_j|)`` with
-  ``w_ij = exp(−||p_i − p_j||² / (2 ℓ²))``, ``ℓ = 0.02 m`` by default — the mean pairwise
-  quaternion dot-product distance (0 for equal rotations, 1 for a half turn; sign-invariant),
-  each pair weighted by how close the grasps are, so different approach angles at the same place
-  count fully and a pair on opposite sides of the object barely counts.
-
-Both are computed twice per group: over all executed grasps ("attempted") and over the
-successful ones only.
+Grasp diversity is defined in :mod:`shapegrasp.reports.comparison`, which builds the report.
 
 Methods that cannot run (an unknown name, a bad planner config, ``hybrid``/``energy`` without a
 usable model, an output folder holding a different run) are found before any trial runs: by

@@ -38,7 +38,7 @@ from shapegrasp.planners.as_icp import anneal, svgd_direction
 from shapegrasp.planners.config import HybridConfig
 from shapegrasp.planners.icp import History, evaluate, lift_off_table
 from shapegrasp.planners.matching import transform
-from shapegrasp.planners.problem import Problem, build_problem
+from shapegrasp.planners.problem import Problem, problem_for
 from shapegrasp.planners.result import PlanResult
 from shapegrasp.planners.select import Evaluation, grasp_free, to_grasps
 from shapegrasp.planners.stats import PlanStats, StageTimer
@@ -115,17 +115,7 @@ def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed:
     timer = StageTimer()
     model, model_cfg, load_s = load_energy_model(cfg.model, gripper.name, device)
     timer.lap("load")
-    pb = build_problem(
-        planning_input,
-        gripper,
-        cfg.init,
-        cfg.collision_points,
-        device,
-        seed,
-        standoff=cfg.standoff,
-        max_inner=cfg.max_inner_points,
-        occlusion_depth=cfg.occlusion_depth,
-    )
+    pb = problem_for(planning_input, gripper, cfg, device, seed)
     if not 0 <= cfg.reference_preshape < pb.P:
         raise CheckpointError(f"reference_preshape {cfg.reference_preshape} is not a preshape of {gripper.name}")
     n = pb.n

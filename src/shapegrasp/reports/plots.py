@@ -39,9 +39,6 @@ def pyplot():
     return plt
 
 
-_pyplot = pyplot
-
-
 # (title, horizontal axis, vertical axis) for three orthographic views
 VIEWS = (("front (x-z)", 0, 2), ("side (y-z)", 1, 2), ("top (x-y)", 0, 1))
 AXIS = "xyz"
@@ -63,11 +60,13 @@ def _finish(axes, title_prefix: str = "") -> None:
         ax.grid(True, lw=0.3, alpha=0.5)
 
 
-def save(fig, path: str | Path) -> Path:
+def save(fig, path: str | Path, dpi: int = 110, tight_box: bool = True) -> Path:
+    """Write ``fig`` to ``path`` (its folder created) and close it. ``tight_box`` crops the canvas to
+    what is drawn; the report figures lay themselves out with ``tight_layout`` instead."""
     plt = pyplot()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    fig.savefig(path, dpi=dpi, bbox_inches="tight" if tight_box else None)
     plt.close(fig)
     return path
 
@@ -532,11 +531,7 @@ def draw_contact_sheet(rows: list[tuple[str, list[tuple[str, object]]]], path: s
                 ax.text2D(-0.08, 0.5, title, transform=ax.transAxes, fontsize=9, rotation=90, va="center", ha="center")
     fig.suptitle(f"household objects (one scale per row; the black bar is {ruler * 100:.0f} cm)", fontsize=11)
     fig.subplots_adjust(wspace=0.0, hspace=0.12, left=0.03, right=0.99, top=0.96, bottom=0.01)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=80, tight_box=False)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -545,7 +540,7 @@ def draw_contact_sheet(rows: list[tuple[str, list[tuple[str, object]]]], path: s
 
 def plot_object_success(summary: dict[str, Any], path: str | Path) -> Path:
     """Bar chart of per-object success rates (sorted), as PNG."""
-    plt = _pyplot()
+    plt = pyplot()
     items = sorted(summary["per_object"].items(), key=lambda kv: (-kv[1]["success_rate"], kv[0]))
     names = [k for k, _ in items]
     rates = [v["success_rate"] for _, v in items]
@@ -561,10 +556,7 @@ def plot_object_success(summary: dict[str, Any], path: str | Path) -> Path:
     ax.set_title(f"top-1 success per object: {m.get('method', '')} / {m.get('gripper', '')} / {m.get('view', '')}")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path, tight_box=False)
 
 
 _COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
@@ -572,7 +564,7 @@ _COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab
 
 def plot_success(c: dict[str, Any], path: str | Path, reference: bool = False) -> Path:
     """Figure 5.9: top-1 success per method; error bars span the worst to the best object."""
-    plt = _pyplot()
+    plt = pyplot()
     ms = c["methods"]
     rates = [c["results"][m]["success_rate"] for m in ms]
     lo = [c["results"][m]["per_object"]["min"] for m in ms]
@@ -602,10 +594,7 @@ def plot_success(c: dict[str, Any], path: str | Path, reference: bool = False) -
     st = c["settings"]
     ax.set_title(f"success over {st['n_objects']} objects ({st['gripper']}, {st['view']} views); bars: worst-best object", fontsize=9)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path, tight_box=False)
 
 
 def _density(rates: np.ndarray, grid: np.ndarray) -> np.ndarray:
@@ -625,7 +614,7 @@ def _density(rates: np.ndarray, grid: np.ndarray) -> np.ndarray:
 
 def plot_kde(c: dict[str, Any], path: str | Path) -> Path:
     """Figure 5.5: kernel density of the per-group success rates of each method."""
-    plt = _pyplot()
+    plt = pyplot()
     grid = np.linspace(-0.15, 1.15, 261)
     fig, ax = plt.subplots(figsize=(6.0, 4.0))
     for i, m in enumerate(c["methods"]):
@@ -648,15 +637,12 @@ def plot_kde(c: dict[str, Any], path: str | Path) -> Path:
     ax.set_title("KDE of per-group success rates", fontsize=10)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path, tight_box=False)
 
 
 def plot_diversity(c: dict[str, Any], path: str | Path) -> Path:
     """Figure 5.6: per group, translation (x, up to the 98th percentile) vs rotation diversity."""
-    plt = _pyplot()
+    plt = pyplot()
     ms = c["methods"]
     cols = min(3, max(1, len(ms)))
     rows = math.ceil(len(ms) / cols)
@@ -684,16 +670,13 @@ def plot_diversity(c: dict[str, Any], path: str | Path) -> Path:
         f"grasp diversity per group (ℓ = {c['diversity_definition']['length_m'] * 100:g} cm; x up to the 98th percentile)", fontsize=10
     )
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path, tight_box=False)
 
 
 def plot_timing(c: dict[str, Any], path: str | Path) -> Path:
     """Planning time per method: a box plot per trial (log scale when the spread exceeds 20×) and
     the mean time per planner stage, stacked (Table 5.2's breakdown)."""
-    plt = _pyplot()
+    plt = pyplot()
     ms = c["methods"]
     data = [c["results"][m]["plan_times_s"] or [float("nan")] for m in ms]
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(max(8.0, 2.0 * len(ms) + 3.0), 3.8))
@@ -718,10 +701,7 @@ def plot_timing(c: dict[str, Any], path: str | Path) -> Path:
     if stages:
         bx.legend(fontsize=7)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path, tight_box=False)
 
 
 # ---------------------------------------------------------------------------------------------
