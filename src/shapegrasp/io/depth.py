@@ -26,6 +26,7 @@ __all__ = [
     "PinholeIntrinsics",
     "DEPTH_SUFFIXES",
     "depth_to_cloud",
+    "cloud_from_depth",
     "read_depth",
     "read_depth_image",
     "write_depth",
@@ -210,10 +211,16 @@ def read_depth(depth_path: str | Path, intrinsics_path: str | Path | PinholeIntr
     if depth.shape != (intr.height, intr.width):
         src = intrinsics_path if not isinstance(intrinsics_path, PinholeIntrinsics) else "the intrinsics"
         raise InputFileError(f"{depth_path}: image is {depth.shape[1]}x{depth.shape[0]} (WxH) but {src} says {intr.width}x{intr.height}")
-    points_cam = depth_to_cloud(depth, intr, max_depth=max_depth)  # (N, 3)
-    if intr.T_world_camera is None:
+    return cloud_from_depth(depth, intr, max_depth=max_depth)
+
+
+def cloud_from_depth(depth: np.ndarray, intrinsics: PinholeIntrinsics, max_depth: float | None = None) -> np.ndarray:
+    """The cloud ``(N, 3)`` of a depth image in metres: camera frame (OpenCV), or the world frame
+    when the intrinsics carry ``T_world_camera`` (as :func:`read_depth`, for an image in memory)."""
+    points_cam = depth_to_cloud(depth, intrinsics, max_depth=max_depth)  # (N, 3)
+    if intrinsics.T_world_camera is None:
         return points_cam
-    T = np.asarray(intr.T_world_camera, dtype=np.float64)
+    T = np.asarray(intrinsics.T_world_camera, dtype=np.float64)
     return points_cam @ quat.to_rotmat(T[3:]).T + T[:3]
 
 

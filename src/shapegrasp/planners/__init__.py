@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from shapegrasp.errors import ObjectError
 from shapegrasp.planners.registry import REGISTRY, Planner, PlannerSpec
@@ -31,9 +30,10 @@ def plan(
     gripper="franka",
     method: str = "as-icp",
     config: dict | Any | None = None,
-    device: str | torch.device = "cpu",
+    device="cpu",
     seed: int = 0,
     check_fit: bool = True,
+    warm_start: PlanResult | Any | None = None,
 ) -> PlanResult:
     """Plan ranked, collision-free grasps.
 
@@ -48,6 +48,9 @@ def plan(
         seed: seeds every random choice; seeded runs on the CPU are identical.
         check_fit: refuse an object wider than the gripper's opening in every direction when no
             grasp closes on any part of it (a rim, a handle, an edge).
+        warm_start: a previous result of ``sgd-icp`` or ``as-icp`` (or its ``particles``) for the
+            same gripper: re-plan from its particles moved by the object's apparent motion, with
+            a few iterations instead of a plan from scratch (:mod:`shapegrasp.planners.warm`).
 
     Returns:
         :class:`PlanResult` with grasps in the input cloud's frame, best first.
@@ -60,7 +63,14 @@ def plan(
     g = gripper if isinstance(gripper, Gripper) else load_gripper(gripper)
     if not isinstance(scene, PlanningInput):
         scene = prepare(np.asarray(scene, dtype=np.float64), table="auto", seed=seed)
-    result = spec.planner()(scene, g, config, torch.device(device), int(seed))
+    import torch
+
+    if warm_start is not None:
+        from shapegrasp.planners.warm import plan_warm
+
+        result = plan_warm(method, scene, g, config, torch.device(device), int(seed), warm_start)
+    else:
+        result = spec.planner()(scene, g, config, torch.device(device), int(seed))
     if result.stats.narrowest_width is None:
         result.stats.narrowest_width = float(scene.narrowest_width)
     judged = [gr for gr in result.grasps if gr.quality]  # a heuristic without the contact analysis is not judged

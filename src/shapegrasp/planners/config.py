@@ -19,6 +19,7 @@ from shapegrasp.errors import ConfigError
 __all__ = [
     "InitConfig",
     "RankingConfig",
+    "WarmConfig",
     "RANKING_FEATURES",
     "RANKING_WEIGHTS",
     "REFERENCE_RANKING",
@@ -136,6 +137,18 @@ class RankingConfig:
 
 
 @dataclass(frozen=True)
+class WarmConfig:
+    """Re-planning from the previous result (``plan(..., warm_start=...)``, :mod:`shapegrasp.planners.warm`)."""
+
+    per_preshape: int = 8  # previous particles kept per preshape, best first
+    sgd_iterations: int = 8  # then SGD-ICP iterations with the whole inner surface
+    motion_iterations: int = 20  # ICP iterations estimating the object's apparent motion between the clouds
+    motion_trim: float = 0.01  # m: pairs farther apart than this are left out of the motion estimate
+    min_overlap: float = 0.5  # share of the previous object points that must find a new one after the alignment; fewer: plan from scratch
+    max_motion: float = 0.15  # m: a larger displacement of the object (its centroid) plans from scratch
+
+
+@dataclass(frozen=True)
 class SGDICPConfig:
     """Batched SGD-ICP shape matching (Algorithm 3.1, §3.4.1)."""
 
@@ -163,6 +176,7 @@ class SGDICPConfig:
     occlusion_along: str = "ray"  # the occlusion shadow continues each seen point along its camera "ray" or into the surface ("normal")
     ranking: RankingConfig = field(default_factory=RankingConfig)
     init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=16, top_down=4, surface=6))
+    warm: WarmConfig = field(default_factory=WarmConfig)
 
 
 @dataclass(frozen=True)
@@ -201,6 +215,7 @@ class ASICPConfig:
     occlusion_along: str = "ray"  # the occlusion shadow continues each seen point along its camera "ray" or into the surface ("normal")
     ranking: RankingConfig = field(default_factory=RankingConfig)
     init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=30, top_down=6, surface=10))
+    warm: WarmConfig = field(default_factory=WarmConfig)
 
     @property
     def iterations(self) -> int:
@@ -434,6 +449,13 @@ def _validate(cfg: Any) -> None:
         raise ConfigError(f"max_step must be positive or null, got {cfg.max_step!r}")
     if getattr(cfg, "com_radius", None) is not None and not cfg.com_radius > 0:
         raise ConfigError(f"com_radius must be positive or null, got {cfg.com_radius!r}")
+    wc = getattr(cfg, "warm", None)
+    if wc is not None:
+        if wc.per_preshape < 1 or wc.motion_iterations < 1:
+            raise ConfigError("warm.per_preshape and warm.motion_iterations must be at least 1")
+        _non_negative(wc, "sgd_iterations")
+        if not (wc.motion_trim > 0 and wc.max_motion > 0 and 0.0 <= wc.min_overlap <= 1.0):
+            raise ConfigError("warm.motion_trim and warm.max_motion must be positive, warm.min_overlap within [0, 1]")
     iters = getattr(cfg, "iterations", 0)
     if iters < 1:
         raise ConfigError("the number of iterations must be at least 1")

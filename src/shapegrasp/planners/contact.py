@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 from torch import Tensor
 
 from shapegrasp.geometry import quaternion as Q
+from shapegrasp.planners.matching import shared_points_local
 
 __all__ = [
     "HandGeometry",
@@ -186,7 +187,7 @@ def grasp_contacts(
     for s in range(0, J, chunk):
         th, pre = theta[s : s + chunk], preshape[s : s + chunk]
         R = Q.to_rotmat(th[:, 3:])  # (c, 3, 3)
-        local = torch.baddbmm(-(th[:, None, :3] @ R), P.expand(len(th), -1, -1), R)  # (c, K, 3) TCP frame
+        local = shared_points_local(P, R, -(th[:, None, :3] @ R).squeeze(1))  # (c, K, 3) TCP frame
         lo, hi = lo_all[pre][:, None], hi_all[pre][:, None]
         inr = ((local >= lo) & (local <= hi)).all(-1)  # (c, K)
         out["rs"][s : s + chunk] = (inr & seen).sum(1).to(dt)

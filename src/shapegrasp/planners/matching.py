@@ -36,6 +36,7 @@ __all__ = [
     "ObjectField",
     "StackedField",
     "transform",
+    "shared_points_local",
     "quat_grad_from_moment",
     "matching_loss_and_grad",
     "pair_grad",
@@ -182,6 +183,16 @@ def transform(theta: Float[Tensor, "J 7"], points: Float[Tensor, "J N 3"], R: Te
     return torch.baddbmm(theta[:, None, :3], points, R.transpose(1, 2))
 
 
+def shared_points_local(points: Float[Tensor, "M 3"], R: Float[Tensor, "A 3 3"], offset: Float[Tensor, "A 3"]) -> Float[Tensor, "A M 3"]:
+    """``offset[a] + points @ R[a]`` for every ``a``: points shared by all particles (the scene
+    cloud seen from each hand), as one matrix product ``(M, 3) @ (3, 3A)`` — a batch of ``A``
+    products with a 3 × 3 matrix is several times slower on the CPU. The result is a strided view
+    ``(A, M, 3)`` (memory order ``(M, A, 3)``)."""
+    A = R.shape[0]
+    out = (points @ R.permute(1, 0, 2).reshape(3, 3 * A)).view(points.shape[0], A, 3).permute(1, 0, 2)
+    return out + offset[:, None, :]
+
+
 def quat_grad_from_moment(q: Float[Tensor, "J 4"], M: Float[Tensor, "J 3 3"]) -> Float[Tensor, "J 4"]:
     """Rotation part of eq. 3.6 from the moment ``M = Σ ŵ e sᵀ`` (see the module docstring)."""
     w, v = q[:, :1], q[:, 1:]
@@ -306,7 +317,7 @@ def collide(
     R = Q.to_rotmat(th[:, 3:]) if R_all is None else R_all[idx]  # (A, 3, 3)
     pre = preshape[idx]
     # object points in the TCP frame, then the gripper frame: p_grip = Rᵀ (p − t) + tcp
-    local = torch.baddbmm((tcp[pre] - (th[:, None, :3] @ R).squeeze(1)).unsqueeze(1), points_obj.expand(len(idx), -1, -1), R)
+    local = shared_points_local(points_obj, R, tcp[pre] - (th[:, None, :3] @ R).squeeze(1))
     vals = sdf.lookup(local, pre[:, None])  # (A, M)
     hit = vals < margin
     a_col, m_col = hit.nonzero(as_tuple=True)

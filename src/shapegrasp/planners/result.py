@@ -111,6 +111,9 @@ class PlanResult:
         config: the planner configuration that produced the result (plain data).
         stats: counts and diagnostics (:class:`~shapegrasp.planners.stats.PlanStats`).
         frame: how the planning frame relates to the input cloud (``T_cloud_plan``, table flag).
+        plan_id: the id a grasp server gave the plan (a later request's ``warm_start``), else None.
+        particles: the particles the plan ended with, for ``plan(..., warm_start=result)``
+            (:class:`~shapegrasp.planners.warm.ParticleState`; sgd-icp and as-icp; not in the JSON).
     """
 
     method: str
@@ -120,6 +123,8 @@ class PlanResult:
     config: dict[str, Any] = field(default_factory=dict)
     stats: PlanStats = field(default_factory=PlanStats)
     frame: dict[str, Any] = field(default_factory=dict)
+    plan_id: str | None = None
+    particles: Any = field(default=None, repr=False, compare=False)
 
     @staticmethod
     def of_planner(method: str, gripper, grasps: list[Grasp], timer, config, stats: PlanStats, planning_input) -> "PlanResult":
@@ -156,6 +161,7 @@ class PlanResult:
             "config": jsonable(self.config),
             "stats": jsonable(self.stats.to_dict() if isinstance(self.stats, PlanStats) else self.stats),
             "frame": jsonable(self.frame),
+            **({} if self.plan_id is None else {"plan_id": self.plan_id}),
         }
 
     def save(self, path: str | Path) -> Path:
@@ -176,6 +182,7 @@ class PlanResult:
             config=dict(d.get("config", {})),
             stats=PlanStats.from_dict(dict(d.get("stats", {}))),
             frame=dict(d.get("frame", {})),
+            plan_id=None if d.get("plan_id") is None else str(d["plan_id"]),
         )
 
     @staticmethod

@@ -17,7 +17,7 @@ from torch import Tensor
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.geometry import transforms as tf
 from shapegrasp.planners.icp import hand_min_z
-from shapegrasp.planners.matching import transform
+from shapegrasp.planners.matching import shared_points_local, transform
 from shapegrasp.planners.problem import Problem
 from shapegrasp.planners.result import PREGRASP_DISTANCE, Grasp
 
@@ -34,6 +34,7 @@ class Evaluation:
     clearance: Tensor  # smallest SDF over C (and height above the table), m
     free: Tensor  # bool: no point of C inside the hand and the hand above the table
     score: Tensor | None = None  # ranking value, higher is better (None: minus the loss)
+    contacts: object | None = None  # the GraspContacts of every particle at its final pose (None: not computed)
 
 
 def clearance(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int = 64) -> Tensor:
@@ -45,7 +46,7 @@ def clearance(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int = 64) -> 
         th = theta[s : s + chunk]
         pre = preshape[s : s + chunk]
         R = Q.to_rotmat(th[:, 3:])
-        local = torch.baddbmm((pb.tcp[pre] - (th[:, None, :3] @ R).squeeze(1)).unsqueeze(1), C.expand(len(th), -1, -1), R)
+        local = shared_points_local(C, R, pb.tcp[pre] - (th[:, None, :3] @ R).squeeze(1))
         vals = pb.sdf.lookup(local, pre[:, None])  # (c, M) nearest cell: within a cell diagonal
         near = vals < 2.0 * pb.sdf.spec.voxel
         a, m = near.nonzero(as_tuple=True)
@@ -251,7 +252,9 @@ def rank_particles(
     scale = hand_scale(pb.gripper) / REFERENCE_HAND_SCALE
     weights = None if contacts is None else ranking.weights(pb.gripper.description.ranking)
     score = ranking_score(ranking, loss, me, cd, contacts, scale, weights)
+    final_contacts = contacts
     if contacts is not None and ranking.advance > 0 and ranking.advance_candidates > 0:
+        final_contacts = None  # the advanced ones moved
         top = torch.argsort(-score, stable=True)[: ranking.advance_candidates]
         pre = pb.preshape[top]
         moved = advance_along_approach(pb, theta[top], pre, ranking.advance, ranking.advance_step, ranking.advance_table, margin)
@@ -264,7 +267,7 @@ def rank_particles(
         score[top] = ranking_score(ranking, loss_t, me_t, cd_t, contacts_of(pb, moved, pre), scale, weights)
     by_score = torch.argsort(-score, stable=True)
     order, clear, free, checked = free_in_order(pb, theta, pb.preshape, by_score, max_grasps, pregrasp, margin)
-    return order, Evaluation(loss, me, cd, clear, free, score), checked, theta
+    return order, Evaluation(loss, me, cd, clear, free, score, final_contacts), checked, theta
 
 
 def contacts_of(pb: Problem, theta: Tensor, preshape: Tensor):
@@ -315,7 +318,10 @@ def to_grasps(
     back = torch.tensor([0.0, 0.0, -PREGRASP_DISTANCE], dtype=torch.float64)
     pregrasp = tf.translate_along_local(flange, back)
     tcp_cloud = Q.rotate(T_cp[:, 3:], th[:, :3]) + T_cp[:, :3]
-    quality = contacts_of(pb, theta[order], pre).as_dicts(torch.arange(len(order), device=theta.device))
+    if ev.contacts is not None:
+        quality = ev.contacts.as_dicts(order)  # computed by the ranking for every particle
+    else:
+        quality = contacts_of(pb, theta[order], pre).as_dicts(torch.arange(len(order), device=theta.device))
     out = []
     for i, j in enumerate(order.tolist()):
         p = pb.gripper.preshapes[int(pre[i])]

@@ -17,6 +17,7 @@ from shapegrasp.planners.problem import problem_for
 from shapegrasp.planners.result import PlanResult
 from shapegrasp.planners.select import rank_particles, to_grasps
 from shapegrasp.planners.stats import PlanStats, StageTimer
+from shapegrasp.planners.warm import WARM_METHODS, particle_state
 
 __all__ = ["plan_sgd_icp"]
 
@@ -55,4 +56,7 @@ def finish(method, pb, theta, converged, cfg, planning_input, timer: StageTimer,
             **(extra_stats or {}),
         },
     )
-    return PlanResult.of_planner(method, pb.gripper, grasps, timer, cfg, stats, planning_input)
+    result = PlanResult.of_planner(method, pb.gripper, grasps, timer, cfg, stats, planning_input)
+    if method in WARM_METHODS:
+        result.particles = particle_state(method, pb, theta, order, score, planning_input.T_cloud_plan)
+    return result

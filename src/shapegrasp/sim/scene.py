@@ -472,6 +472,38 @@ class Scene:
         self.set_state(st.state)
         return st
 
+    def restore(self, settled: SettledState) -> SettledState:
+        """Restore a settled state (one of :meth:`settle` or :meth:`moved`), hand parked."""
+        self.set_state(settled.state)
+        return settled
+
+    def moved(self, yaw_deg: float, shift_xy=(0.0, 0.0), turn_deg: float = 0.0) -> SettledState:
+        """The settled state of ``yaw_deg`` with the object slid ``shift_xy`` (m) over the table and
+        turned ``turn_deg`` about the vertical through the centre of its bounding box: still at rest,
+        as if someone had pushed it (the re-planning benchmark's "the object moved between views")."""
+        base = self.settle(yaw_deg)
+        self.set_state(base.state)
+        verts = self.object_vertices_world()
+        centre = np.array([(verts[:, 0].min() + verts[:, 0].max()) / 2, (verts[:, 1].min() + verts[:, 1].max()) / 2, 0.0])
+        qz = quat.yaw(math.radians(turn_deg))
+        Rz = quat.to_rotmat(qz)
+        pose = self.object_pose()
+        d = self.data
+        a = self.obj_qadr
+        d.qpos[a : a + 3] = centre + Rz @ (pose[:3] - centre) + np.array([shift_xy[0], shift_xy[1], 0.0])
+        d.qpos[a + 3 : a + 7] = quat.multiply(qz, pose[3:])
+        d.qvel[:] = 0.0
+        mujoco.mj_forward(self.model, d)
+        return SettledState(
+            yaw_deg=base.yaw_deg,
+            state=self.get_state(),
+            object_pose=self.object_pose(),
+            settle_time=base.settle_time,
+            at_rest=base.at_rest,
+            stable=base.stable,
+            info={"shift_xy": [float(shift_xy[0]), float(shift_xy[1])], "turn_deg": float(turn_deg)},
+        )
+
     # -- geometry of the settled object ---------------------------------------------------------
     def object_vertices_world(self) -> np.ndarray:
         """The object's hull vertices in the world frame at the current state."""

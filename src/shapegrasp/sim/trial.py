@@ -218,6 +218,7 @@ def run_trial(
     yaw_deg: float = 0.0,
     config: TrialConfig | None = None,
     record: bool = False,
+    start=None,
 ) -> TrialResult:
     """Execute one grasp in ``scene`` with the object settled at ``yaw_deg``.
 
@@ -229,10 +230,12 @@ def run_trial(
         yaw_deg: which settled orientation of the object to start from.
         config: the protocol's timing and thresholds.
         record: keep a subsampled trajectory in the result.
+        start: a :class:`~shapegrasp.sim.scene.SettledState` to start from instead of the settled
+            state of ``yaw_deg`` (e.g. :meth:`Scene.moved`).
     """
     cfg = config or TrialConfig()
     wall0 = time.perf_counter()
-    st = scene.reset(yaw_deg)
+    st = scene.reset(yaw_deg) if start is None else scene.restore(start)
     grasp = np.asarray(grasp_pose, dtype=np.float64).copy()
     grasp[3:] /= np.linalg.norm(grasp[3:])
     r = _Runner(scene, cfg, record)

@@ -1,0 +1,249 @@
+"""Online re-planning from the previous result (thesis §6.2.3: "correct the grasps online from a
+new view by running a few Stein updates from the previous particles").
+
+A plan of ``sgd-icp`` or ``as-icp`` keeps the particles it ended with (:class:`ParticleState`,
+``PlanResult.particles``): their TCP-frame poses in the input cloud's frame, best first, and the
+object cloud they were matched to. ``plan(new_view, ..., warm_start=previous)`` then
+
+1. estimates the object's apparent motion between the two clouds (:func:`estimate_motion`, a
+   trimmed point-to-point ICP from the centroid shift; the object moved, or the camera did),
+2. moves the best ``warm.per_preshape`` particles of every preshape by it,
+3. runs ``warm.sgd_iterations`` SGD-ICP iterations on the new cloud with the whole inner surface
+   (no mini-batch ramp: the particles are already near their optimum), and
+4. ranks them as a plan from scratch does (collision test with the approach, contact ranking).
+
+The Stein phase is not repeated. The particles of the previous plan are already spread by it, and
+measured on household-val views, Stein updates from converged particles move them off the
+surface: on a mug seen twice from the same place, three updates turned the best match from
+6.8 mm rms into 16-41 mm whatever the driving weight γ (0 to 1), because the repulsion, scaled by
+the median bandwidth of only ``per_preshape`` particles, is made for exploring from scratch.
+
+When the two clouds do not overlap after the alignment (another object, a motion beyond
+``warm.max_motion``) the plan starts from scratch instead and says so in
+``stats["warm_start"]``; a state from another gripper is a :class:`ConfigError`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from shapegrasp.errors import ConfigError
+from shapegrasp.geometry import quaternion as Q
+from shapegrasp.geometry import transforms as tf
+
+__all__ = ["ParticleState", "MotionEstimate", "estimate_motion", "particle_state", "plan_warm", "WARM_METHODS"]
+
+WARM_METHODS = ("sgd-icp", "as-icp")
+
+
+@dataclass
+class ParticleState:
+    """The particles a plan ended with (not part of the plan JSON; the server keeps them by plan id).
+
+    Attributes:
+        method: the method that produced them.
+        gripper: the gripper's name (a warm start needs the same hand).
+        poses: ``(J, 7)`` TCP-frame poses in the input cloud's frame, best first (the returned
+            grasps in their order, then the other particles by score).
+        preshape: ``(J,)`` preshape index of each.
+        object_points: ``(N, 3)`` the object cloud R they were matched to, input cloud frame.
+    """
+
+    method: str
+    gripper: str
+    poses: np.ndarray
+    preshape: np.ndarray
+    object_points: np.ndarray
+
+    def best_per_preshape(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """The first ``m`` particles of every preshape, preshape-major: ``(poses (P*m', 7), preshape)``
+        with ``m'`` = min(m, the smallest count of any preshape)."""
+        shapes = np.unique(self.preshape)
+        counts = [int((self.preshape == p).sum()) for p in shapes]
+        m = max(1, min(int(m), min(counts)))
+        idx = np.concatenate([np.nonzero(self.preshape == p)[0][:m] for p in shapes])
+        return self.poses[idx], self.preshape[idx]
+
+
+def particle_state(method: str, pb, theta: torch.Tensor, order: torch.Tensor, score: torch.Tensor, T_cloud_plan) -> ParticleState:
+    """The :class:`ParticleState` of a finished plan (``theta``: all particles, planning frame)."""
+    J = theta.shape[0]
+    rank = torch.full((J,), float(J), dtype=torch.float64)
+    rank[order.cpu()] = torch.arange(len(order), dtype=torch.float64)
+    # returned grasps first in their order, then the rest by score (stable)
+    key = np.lexsort((-score.detach().cpu().double().numpy(), rank.numpy()))
+    th = theta.detach().cpu().double()[torch.as_tensor(key)]
+    T = torch.as_tensor(np.asarray(T_cloud_plan, dtype=np.float64)).expand(J, 7)
+    poses = tf.compose_poses(T, th).numpy()
+    obj = tf.transform_points(torch.as_tensor(np.asarray(T_cloud_plan, dtype=np.float64)), pb.object_points.detach().cpu().double()).numpy()
+    return ParticleState(method, pb.gripper.name, poses, pb.preshape.detach().cpu().numpy()[key], obj)
+
+
+@dataclass
+class MotionEstimate:
+    """The apparent rigid motion of the object from the previous cloud to the new one."""
+
+    pose: np.ndarray  # (7,) T_new_prev: maps previous cloud-frame points onto the new ones
+    shift: float  # m: how far the previous cloud's centroid moved (the object's displacement, whatever the frame's origin)
+    residual: float  # rms point-to-plane distance of the inlier pairs after the alignment, m
+    inliers: float  # share of the previous points with a new point within the trim distance
+    iterations: int  # ICP iterations run
+
+    @property
+    def translation(self) -> float:
+        return self.shift
+
+    @property
+    def angle_deg(self) -> float:
+        return math.degrees(float(Q.geodesic_angle(self.pose[3:], np.array([1.0, 0.0, 0.0, 0.0]))))
+
+
+def _kabsch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation minimising ``Σ |R a + t − b|²``."""
+    ca, cb = a.mean(0), b.mean(0)
+    H = (a - ca).T @ (b - cb)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, cb - R @ ca
+
+
+def _rotation(axis_angle: np.ndarray) -> np.ndarray:
+    """Rotation matrix of an axis-angle vector (Rodrigues)."""
+    th = float(np.linalg.norm(axis_angle))
+    if th < 1e-12:
+        return np.eye(3)
+    k = axis_angle / th
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(th) * K + (1.0 - math.cos(th)) * (K @ K)
+
+
+def estimate_motion(previous: np.ndarray, current: np.ndarray, iterations: int = 20, trim: float = 0.01) -> MotionEstimate:
+    """Rigid motion taking ``previous`` ``(N, 3)`` onto ``current`` ``(M, 3)`` (both one object's
+    cloud, same frame).
+
+    ICP from the centroid shift: three point-to-point (Kabsch) iterations over the pairs within
+    4 × ``trim`` bring the clouds together, then point-to-plane Gauss-Newton iterations over the
+    pairs within ``trim`` (normals of ``current`` by PCA) refine it. Point-to-plane is what makes
+    it exact on voxel-downsampled clouds: two 5 mm voxel grids sample a face at different places,
+    which pulls point-to-point pairs along the face (a box turned by 10° read as 6.8°) but not off it.
+    Pairs farther apart than the gate are left out, so that the parts one view sees and the other
+    does not do not drag the alignment.
+    """
+    from scipy.spatial import cKDTree
+
+    from shapegrasp.planners.contact import estimate_normals
+
+    prev = np.asarray(previous, dtype=np.float64)
+    cur = np.asarray(current, dtype=np.float64)
+    tree = cKDTree(cur)
+    normals = estimate_normals(cur, 12)
+    R = np.eye(3)
+    t = cur.mean(0) - prev.mean(0)
+    k = 0
+    for k in range(1, iterations + 1):
+        moved = prev @ R.T + t
+        d, j = tree.query(moved, workers=1)
+        coarse = k <= 3
+        inl = d < trim * (4.0 if coarse else 1.0)
+        if inl.sum() < 6:
+            break
+        if coarse:
+            R, t = _kabsch(prev[inl], cur[j[inl]])
+            continue
+        p, q, n = moved[inl], cur[j[inl]], normals[j[inl]]
+        A = np.concatenate([np.cross(p, n), n], axis=1)  # (K, 6): d(residual)/d(rotation, translation)
+        b = ((q - p) * n).sum(1)
+        x = np.linalg.solve(A.T @ A + 1e-9 * np.eye(6), A.T @ b)
+        dR = _rotation(x[:3])
+        R, t = dR @ R, dR @ t + x[3:]
+        if np.linalg.norm(x) < 1e-6:
+            break
+    moved = prev @ R.T + t
+    d, j = tree.query(moved, workers=1)
+    inl = d < trim
+    residual = float(np.sqrt((((moved - cur[j]) * normals[j]).sum(1)[inl] ** 2).mean())) if inl.any() else float("inf")
+    pose = np.concatenate([t, Q.from_rotmat(R)])
+    c = prev.mean(0)
+    shift = float(np.linalg.norm(R @ c + t - c))
+    return MotionEstimate(pose=pose, shift=shift, residual=residual, inliers=float(inl.mean()), iterations=k)
+
+
+def _check_state(state, gripper) -> ParticleState:
+    from shapegrasp.planners.result import PlanResult
+
+    if isinstance(state, PlanResult):
+        if state.particles is None:
+            raise ConfigError(
+                "warm_start: this result carries no particles (only sgd-icp and as-icp plans of this process or of the server keep them)"
+            )
+        state = state.particles
+    if not isinstance(state, ParticleState):
+        raise ConfigError(f"warm_start: expected a PlanResult or a ParticleState, got {type(state).__name__}")
+    if state.gripper != gripper.name:
+        raise ConfigError(f"warm_start: the previous plan is for the {state.gripper} gripper, not {gripper.name}")
+    if len(state.poses) == 0 or int(state.preshape.max()) >= len(gripper.preshapes):
+        raise ConfigError("warm_start: the previous plan's particles do not match this gripper's preshapes")
+    return state
+
+
+def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, seed: int, warm_start):
+    """A plan of ``method`` (sgd-icp or as-icp) that starts from ``warm_start``'s particles."""
+    from shapegrasp.planners.icp import History, SGDLoop, run_sgd
+    from shapegrasp.planners.problem import problem_for
+    from shapegrasp.planners.registry import REGISTRY
+    from shapegrasp.planners.sgd_icp import finish
+    from shapegrasp.planners.stats import StageTimer
+
+    if method not in WARM_METHODS:
+        raise ConfigError(f"warm starts are supported by {' and '.join(WARM_METHODS)}, not {method}")
+    state = _check_state(warm_start, gripper)
+    w = cfg.warm
+    timer = StageTimer()
+    current = planning_input.to_cloud(planning_input.object_points)
+    motion = estimate_motion(state.object_points, current, w.motion_iterations, w.motion_trim)
+    timer.lap("motion")
+    info = {
+        "from_particles": int(len(state.poses)),
+        "motion_translation": motion.translation,
+        "motion_angle_deg": motion.angle_deg,
+        "motion_residual": motion.residual,
+        "motion_inliers": motion.inliers,
+    }
+    if motion.inliers < w.min_overlap or motion.translation > w.max_motion:
+        why = (
+            f"the clouds overlap by {motion.inliers:.0%} after the alignment (< {w.min_overlap:.0%})"
+            if motion.inliers < w.min_overlap
+            else f"apparent motion {motion.translation * 100:.1f} cm > {w.max_motion * 100:.1f} cm"
+        )
+        result = REGISTRY.get(method).planner()(planning_input, gripper, cfg, device, seed)
+        result.stats.extra["warm_start"] = {**info, "used": False, "reason": f"planned from scratch: {why}"}
+        return result
+
+    poses, pre = state.best_per_preshape(w.per_preshape)
+    m = len(poses) // len(np.unique(pre))
+    P = len(gripper.preshapes)
+    if len(np.unique(pre)) != P:
+        raise ConfigError("warm_start: the previous plan does not cover every preshape of this gripper")
+    T_new_prev = torch.as_tensor(motion.pose)
+    T_plan_cloud = tf.invert_pose(torch.as_tensor(np.asarray(planning_input.T_cloud_plan, dtype=np.float64)))
+    moved = tf.compose_poses(T_new_prev.expand(len(poses), 7), torch.as_tensor(poses))
+    theta_plan = tf.compose_poses(T_plan_cloud.expand(len(poses), 7), moved)
+
+    lean = replace(cfg, init=replace(cfg.init, method="fibonacci", per_preshape=m, top_down=0, surface=0))
+    pb = problem_for(planning_input, gripper, lean, device, seed)
+    pb.theta0 = theta_plan.to(device=device, dtype=pb.dtype)
+    pb.n = m
+    pb.preshape = torch.as_tensor(pre, device=device, dtype=torch.long)
+    timer.lap("setup")
+    hist = History()
+    theta = pb.theta0
+    loop = SGDLoop.of(cfg, w.sgd_iterations, 0, lambda k: 1.0)
+    theta, converged = run_sgd(pb, theta, loop, hist)
+    timer.lap("optimise")
+    info.update(used=True, particles=int(pb.J), sgd_iterations=int(w.sgd_iterations))
+    return finish(method, pb, theta, converged, cfg, planning_input, timer, hist, extra_stats={"warm_start": info})
