@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "shapegrasp.cli.energy_cmd",
     "shapegrasp.cli.compare_cmd",
     "shapegrasp.cli.serve_cmd",
+    "shapegrasp.cli.view_cmd",
 )
 
 

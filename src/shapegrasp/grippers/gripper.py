@@ -140,6 +140,29 @@ class Gripper:
             "self_contacts": {p.name: [[c.body1, c.body2, round(c.depth, 5)] for c in p.self_contacts] for p in self.preshapes},
         }
 
+    def preshape_mesh(self, index: int) -> trimesh.Trimesh:
+        """The hand at preshape ``index`` as one triangle mesh in the gripper frame: the convex
+        collision parts of the model, posed by forward kinematics at the preshape's joints (what
+        the simulator collides; for pictures and the 3D viewer). Cached per preshape."""
+        cache = self.__dict__.setdefault("_preshape_meshes", {})
+        if index not in cache:
+            if not 0 <= index < len(self.preshapes):
+                raise GripperError(f"{self.name} has no preshape {index} (it has {len(self.preshapes)})")
+            model = self.__dict__.get("_kin_model")
+            if model is None:
+                model = self.__dict__["_kin_model"] = hand_model(self.description)
+                self.__dict__["_kin_hulls"] = geom_hulls(model)
+            parts = preshape_parts(
+                model, joint_qpos(model, self.description, dict(self.preshapes[index].joints)), self.__dict__["_kin_hulls"]
+            )
+            meshes = []
+            for pt in parts:
+                m = pt.hull.copy()
+                m.apply_transform(tf.pose_to_matrix(np.asarray(pt.pose, dtype=np.float64)))
+                meshes.append(m)
+            cache[index] = trimesh.util.concatenate(meshes)
+        return cache[index]
+
     def self_contact_pairs(self) -> set[tuple[str, str]]:
         """Body pairs (names without the ``hand/`` prefix) that overlap at some preshape."""
         return {(c.body1, c.body2) for p in self.preshapes for c in p.self_contacts}

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from shapegrasp.geometry import quaternion as quat
+from shapegrasp.geometry import transforms as tf
 
 __all__ = [
     "pyplot",
@@ -48,6 +49,35 @@ def scatter_views(axes, points: np.ndarray, s: float = 1.0, c="0.6", label: str 
     """Scatter ``points (N, 3)`` into the three view axes."""
     for ax, (_, i, j) in zip(axes, VIEWS):
         ax.scatter(points[:, i], points[:, j], s=s, c=c, label=label, linewidths=0, **kw)
+
+
+def hand_views(axes, grasp, gripper, color, alpha: float = 0.5, zorder: float = 3) -> None:
+    """The hand of ``grasp`` (its preshape's mesh at the grasp's flange pose) in the three view
+    axes: triangles drawn far to near, lit by how squarely they face the viewer, with the outline
+    of the silhouette darker, so the fingers read as solid and the cloud shows through."""
+    from matplotlib.collections import PolyCollection
+    from matplotlib.colors import to_rgb
+
+    mesh = gripper.preshape_mesh(_preshape_of(grasp, gripper).index)
+    T = tf.pose_to_matrix(np.asarray(grasp.pose, dtype=np.float64))
+    v = np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3]
+    tri = v[np.asarray(mesh.faces)]  # (F, 3, 3)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    base = np.asarray(to_rgb(color))
+    for ax, (_, i, j) in zip(axes, VIEWS):
+        k = 3 - i - j  # the axis the view looks along: front from -y, side from +x, top from +z
+        sign = -1.0 if k == 1 else 1.0
+        facing = n[:, k] * sign  # > 0: the face looks at the viewer
+        depth = tri[:, :, k].mean(1) * sign
+        order = np.argsort(depth)  # far first
+        shade = 0.55 + 0.45 * np.abs(facing[order])[:, None]
+        cols = np.clip(base[None] * shade + (1.0 - shade) * 0.15, 0.0, 1.0)
+        poly = PolyCollection(tri[order][:, :, [i, j]], facecolors=np.c_[cols, np.full(len(order), alpha)],
+                              edgecolors=np.c_[cols * 0.6, np.full(len(order), min(1.0, alpha + 0.1))], linewidths=0.2, zorder=zorder)  # fmt: skip
+        ax.add_collection(poly)
+        ax.update_datalim(tri[:, :, [i, j]].reshape(-1, 2))
+        ax.autoscale_view()
 
 
 def _finish(axes, title_prefix: str = "") -> None:
@@ -211,8 +241,9 @@ def draw_grasps(
 ) -> Path:
     """The cloud and its best grasps from three orthographic views.
 
-    Each grasp is drawn as the full surface cloud G of its preshape, posed by the grasp's flange
-    pose; the best grasp in red, the others lighter. Per grasp: the TCP (star), the pre-grasp
+    Each grasp is drawn as the hand itself, a shaded, half-transparent mesh of its preshape
+    (:meth:`~shapegrasp.grippers.Gripper.preshape_mesh`) posed by the grasp's flange pose, so
+    the object stays visible under it; the best grasp in red, the others lighter. Per grasp: the TCP (star), the pre-grasp
     waypoint (circle) and the approach axis (+z, an arrow from the waypoint towards the flange,
     dotted the rest of the way).
 
@@ -224,7 +255,7 @@ def draw_grasps(
         table: optional table points ``(M, 3)``, drawn light grey.
         top: how many grasps to draw.
         title: figure title (default: method, gripper and grasp count).
-        max_gripper_points: G is subsampled to this many points per grasp (speed).
+        max_gripper_points: unused (the hands are meshes); kept for callers.
         max_cloud_points: the object and table clouds are subsampled to this many points each.
 
     Returns:
@@ -246,7 +277,8 @@ def draw_grasps(
                       label="table", zorder=1)  # fmt: skip
     obj = _subsample(points, max_cloud_points)
     if len(obj):
-        scatter_views(axes, obj, s=2, c=obj[:, 2], cmap="viridis", label="object (colour = z)", zorder=2)
+        # over the hands: the object stays visible where a hand covers it
+        scatter_views(axes, obj, s=2, c=obj[:, 2], cmap="viridis", label="object (colour = z)", zorder=5)
 
     from matplotlib.lines import Line2D
 
@@ -255,8 +287,7 @@ def draw_grasps(
     # draw the others first so that the best grasp lies on top
     for rank in reversed(range(len(grasps))):
         g, color, best = grasps[rank], colors[rank], rank == 0
-        G = grasp_points(g, gripper, "G", max_gripper_points)
-        scatter_views(axes, G, s=3 if best else 2, c=color, alpha=0.8 if best else 0.3, zorder=4 if best else 3)
+        hand_views(axes, g, gripper, color, alpha=0.4 if best else 0.12, zorder=4 if best else 3)
         approach = quat.to_rotmat(quat.normalize(np.asarray(g.pose, dtype=np.float64)[3:7]))[:, 2]
         pre = np.asarray(g.pregrasp[:3], dtype=np.float64)
         flange = np.asarray(g.pose[:3], dtype=np.float64)
