@@ -147,6 +147,8 @@ def main(argv=None) -> int:
                 raise SystemExit(f"the server exited with {proc.returncode} at request {i}")
             if i == args.soak // 10:
                 rss_early = _rss_mb(proc.pid)
+        if rss_early is None:
+            rss_early = _rss_mb(proc.pid)
         rss_end = _rss_mb(proc.pid)
         status = client.status()
         client.close()

@@ -55,8 +55,7 @@ def evaluate(pb: Problem, theta: Tensor, batch_fraction: float, w_com: float, w_
     of each particle's inner-surface points (drawn from the problem's generator).
     """
     J = theta.shape[0]
-    S = pb.S_tcp[pb.preshape]  # (J, Ns, 3)
-    w = pb.S_w[pb.preshape]
+    S, w = pb.inner_surface()  # (J, Ns, 3), (J, Ns)
     if batch_fraction < 1.0:
         keep = torch.rand(w.shape, generator=pb.generator).to(pb.device) < batch_fraction
         mb = w * keep

@@ -78,11 +78,10 @@ class _Indexer:
         self.strides = torch.tensor([1.0, nx, nx * ny], dtype=dtype, device=device)
 
     def __call__(self, q: Tensor, offset: Tensor | None = None) -> Tensor:
-        u = torch.addcmul(self.offset, q, self.scale).round_()
-        u = torch.clamp(u, self.zero, self.upper)
+        u = torch.addcmul(self.offset, q, self.scale).round_().clamp_(self.zero, self.upper)
         flat = u @ self.strides
         if offset is not None:
-            flat = flat + offset
+            flat += offset
         return flat.long()
 
 
@@ -102,6 +101,7 @@ class ObjectField:
 
     def __post_init__(self):
         self._indexer = _Indexer(self.spec, self.points.device, self.points.dtype)
+        self._cell_points = self.points[self.index]  # (C, 3): the closest point of every cell, one gather per query
 
     @staticmethod
     def build(points: np.ndarray, device: torch.device, dtype: torch.dtype, voxel: float = 0.004, margin: float = 0.04) -> "ObjectField":
@@ -114,11 +114,12 @@ class ObjectField:
         )
 
     def nearest_index(self, q: Float[Tensor, "... 3"]) -> Int[Tensor, "..."]:
-        return self.index[self._indexer(q)]
+        return torch.take(self.index, self._indexer(q))
 
     def nearest(self, q: Float[Tensor, "... 3"]) -> Float[Tensor, "... 3"]:
         """Closest object point of each query point."""
-        return self.points[self.nearest_index(q)]
+        flat = self._indexer(q)
+        return torch.index_select(self._cell_points, 0, flat.reshape(-1)).view(*flat.shape, 3)
 
 
 @dataclass
@@ -149,7 +150,7 @@ class StackedField:
     def lookup(self, points_grip: Float[Tensor, "... 3"], preshape: Int[Tensor, "..."]) -> Tensor:
         """Nearest-cell value for points in the gripper frame (clamped to the grid border)."""
         offset = (preshape * self.cells).to(points_grip.dtype)
-        return self.values[self.indexer(points_grip.dtype)(points_grip, offset)]
+        return torch.take(self.values, self.indexer(points_grip.dtype)(points_grip, offset))
 
     def trilinear(self, points_grip: Float[Tensor, "M 3"], preshape: Int[Tensor, " M"]) -> Float[Tensor, " M"]:
         """Trilinear value (distance fields), plus the distance to the grid box outside it."""
@@ -166,10 +167,11 @@ class StackedField:
         v = self.values
         fx, fy, fz = f.unbind(-1)
         sy, sz = nx, nx * ny
-        c00 = torch.lerp(v[base], v[base + 1], fx)
-        c01 = torch.lerp(v[base + sy], v[base + sy + 1], fx)
-        c10 = torch.lerp(v[base + sz], v[base + sz + 1], fx)
-        c11 = torch.lerp(v[base + sz + sy], v[base + sz + sy + 1], fx)
+        t = torch.take
+        c00 = torch.lerp(t(v, base), t(v, base + 1), fx)
+        c01 = torch.lerp(t(v, base + sy), t(v, base + sy + 1), fx)
+        c10 = torch.lerp(t(v, base + sz), t(v, base + sz + 1), fx)
+        c11 = torch.lerp(t(v, base + sz + sy), t(v, base + sz + sy + 1), fx)
         return torch.lerp(torch.lerp(c00, c01, fy), torch.lerp(c10, c11, fy), fz) + excess
 
 
@@ -210,7 +212,7 @@ def pair_grad(
 ) -> Float[Tensor, "J 7"]:
     """Gradient of ``½ Σ w_i ‖e_i‖²`` for residuals ``e = R s + t − r`` (eqs. 2.27-2.28)."""
     g_t = (w.unsqueeze(-1) * e).sum(1)
-    M = torch.einsum("jn,jna,jnb->jab", w, e, s_local)
+    M = torch.bmm((w.unsqueeze(-1) * e).transpose(1, 2), s_local)  # Σ_n w e sᵀ
     return torch.cat([g_t, quat_grad_from_moment(theta[:, 3:], M)], dim=-1)
 
 
@@ -332,7 +334,7 @@ def collide(
     s_local = S[pre[a_col], s_idx] - tcp[pre[a_col]]  # (K, 3) in the TCP frame
     th_k = th[a_col]
     s_world = (R[a_col] @ s_local.unsqueeze(-1)).squeeze(-1) + th_k[:, :3]
-    e = s_world - points_obj[m_col]  # pairs (s', r_col)
+    e = s_world - torch.index_select(points_obj, 0, m_col)  # pairs (s', r_col)
     n_col = hit.sum(1).clamp_min(1).to(dt)  # (A,)
     w = 1.0 / n_col[a_col]
     g_t = torch.zeros(len(idx), 3, dtype=dt, device=dev).index_add_(0, a_col, w[:, None] * e)

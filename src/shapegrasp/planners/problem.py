@@ -86,6 +86,15 @@ class Problem:
             self.__dict__["_normals"] = torch.as_tensor(n, dtype=self.dtype, device=self.device)
         return self.__dict__["_normals"]
 
+    def inner_surface(self) -> tuple[Tensor, Tensor]:
+        """Each particle's matched inner surface and its weights, ``(J, Ns, 3)`` and ``(J, Ns)``
+        (gathered once per preshape assignment, not every iteration)."""
+        key = self.__dict__.get("_S_key")
+        if key is None or key[0] is not self.preshape or key[1] != self.preshape.shape[0]:
+            self.__dict__["_S_of"] = (self.S_tcp[self.preshape], self.S_w[self.preshape])
+            self.__dict__["_S_key"] = (self.preshape, self.preshape.shape[0])
+        return self.__dict__["_S_of"]
+
     def collision_batch(self) -> Tensor:
         """A fresh random subset of the collision points (``col_count`` of them)."""
         if self.col_count >= len(self.col_pool):
