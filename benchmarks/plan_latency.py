@@ -1,6 +1,7 @@
 """Planning latency, per-iteration cost, peak memory and particle scaling (issue targets).
 
     python benchmarks/plan_latency.py [--runs 5] [--threads 2] [--device cpu] [--scaling]
+    python benchmarks/plan_latency.py --household 50     # every method over 50 household-val views
 
 Configurations follow the thesis: Franka AS-ICP with 10 preshapes x 30 particles and 40
 iterations (Table 4.1), KG3 SGD-ICP with 3 x 16 particles and 50 iterations (§3.4.1), Barrett
@@ -81,14 +82,72 @@ def timed_plans(inp, gripper, method, config, runs, device):
     return statistics.median(totals), statistics.median(opt), res
 
 
+def household(args) -> int:
+    """p50/p90 of every method over real views: the harness's depth view (45° elevation, objects as
+    they are) of each of the first N household-val objects, one plan per view and method after one
+    warm-up plan per method; a refusal (an object nothing fits) is timed like a plan."""
+    from shapegrasp.data.household import household_names
+    from shapegrasp.errors import ShapegraspError
+    from shapegrasp.grippers import load_gripper
+    from shapegrasp.io.prepare import prepare
+    from shapegrasp.pipelines.eval import prepare_object
+    from shapegrasp.planners import plan
+    from shapegrasp.sim.camera import CameraConfig, render_depth
+    from shapegrasp.sim.scene import Scene
+
+    g = load_gripper("franka")
+    views = []
+    for i, name in enumerate(household_names("household-val")[: args.household]):
+        obj, _, _ = prepare_object(name, g, rescale=False)
+        sc = Scene(obj, g)
+        sc.reset(0.0)
+        v = render_depth(sc, CameraConfig(elevation=45.0), seed=i)
+        t0 = time.perf_counter()
+        inp = prepare(v.points, table="z0", viewpoint=v.camera_position)
+        views.append((inp, time.perf_counter() - t0, int((v.labels == 1).sum())))
+    r_pts = [len(v[0].object_points) for v in views]
+    print(
+        f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {args.threads} threads, "
+        f"device {args.device}\n# command: python {' '.join(sys.argv)}\n# {len(views)} household-val views: object points in the view "
+        f"{min(v[2] for v in views)}-{max(v[2] for v in views)} (median {statistics.median(v[2] for v in views):.0f}); "
+        f"R after the 5 mm grid {min(r_pts)}-{max(r_pts)} (median {statistics.median(r_pts):.0f}); "
+        f"prepare() p50 {1000 * statistics.median(v[1] for v in views):.0f} ms"
+    )
+    print("| method | p50 (s) | p90 (s) | max (s) | refused |")
+    print("|---|---:|---:|---:|---:|")
+    for method in ("as-icp", "sgd-icp", "hybrid", "energy", "antipodal", "random"):
+        plan(views[0][0], g, method=method, seed=0, check_fit=False, device=args.device)  # warm-up
+        times, refused = [], 0
+        for inp, _, _ in views:
+            t0 = time.perf_counter()
+            try:
+                plan(inp, g, method=method, seed=0, device=args.device)
+            except ShapegraspError:
+                refused += 1
+            times.append(time.perf_counter() - t0)
+        q = np.percentile(times, [50, 90, 100])
+        print(f"| {method} | {q[0]:.3f} | {q[1]:.3f} | {q[2]:.3f} | {refused} |")
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"\npeak RSS of this process: {rss:.0f} MB")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--scaling", action="store_true", help="also time 100/300/1000/3000 particles")
+    ap.add_argument(
+        "--household",
+        type=int,
+        metavar="N",
+        help="instead: time every method (Franka, defaults) over the views of the first N household-val objects",
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.household:
+        return household(args)
     from shapegrasp.io.prepare import prepare
 
     pts, cam = partial_view()

@@ -37,8 +37,9 @@ def main(argv=None) -> int:
     ap.add_argument("--objects", type=int, default=30, help="first N household-val objects (default 30)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--per-preshape", type=int, default=None, help="warm.per_preshape (default: the config's)")
+    ap.add_argument("--particles", type=int, default=None, help="warm.particles (default: the config's)")
     ap.add_argument("--sgd-iterations", type=int, default=None, help="warm.sgd_iterations (default: the config's)")
+    ap.add_argument("--max-grasps", type=int, default=None, help="warm.max_grasps (default: the config's)")
     ap.add_argument("--out", default="runs/warm_start.json")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -56,7 +57,8 @@ def main(argv=None) -> int:
     from shapegrasp.sim.trial import run_trial
 
     gripper = load_gripper("franka")
-    warm_cfg = {k: v for k, v in (("per_preshape", args.per_preshape), ("sgd_iterations", args.sgd_iterations)) if v is not None}
+    chosen = (("particles", args.particles), ("sgd_iterations", args.sgd_iterations), ("max_grasps", args.max_grasps))
+    warm_cfg = {k: v for k, v in chosen if v is not None}
     config = {"warm": warm_cfg} if warm_cfg else None
     cam = CameraConfig(elevation=45.0)
     names = household_names("household-val")[: args.objects]

@@ -35,6 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", help="YAML file overriding planner options")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-fit-check", action="store_true", help="plan even if the object looks wider than the gripper opening")
+    p.add_argument(
+        "--refine", metavar="GRASPS_JSON", help="refine these grasps (another planner's) by shape matching instead of planning from scratch"
+    )
     add_device(p)
     p.add_argument("--out", required=True, help="output grasps JSON")
     p.add_argument("--png", help="also draw the cloud and the top grasps from three views")
@@ -90,7 +93,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
     inp = prepare(points, table=_table_arg(args.table), voxel=args.voxel, crop=crop, viewpoint=viewpoint, seed=args.seed)
     t_prep = t_read + time.perf_counter() - t0
     config = load_config(args.method, args.config) if args.config else None
-    result = plan(inp, gripper, method=args.method, config=config, device=device, seed=args.seed, check_fit=not args.no_fit_check)
+    seeds = None
+    if args.refine:
+        from shapegrasp.planners.result import PlanResult
+
+        seeds = PlanResult.load(args.refine)
+    result = plan(
+        inp, gripper, method=args.method, config=config, device=device, seed=args.seed, check_fit=not args.no_fit_check, refine=seeds
+    )
     result.timing = {"prepare": t_prep, **result.timing}
     result.stats.extra["input_file"] = str(args.cloud)
     result.save(args.out)

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from shapegrasp.errors import ObjectError
+from shapegrasp.errors import ConfigError, ObjectError
 from shapegrasp.planners.registry import REGISTRY, Planner, PlannerSpec
 from shapegrasp.planners.result import Grasp, PlanResult
 
@@ -34,6 +34,7 @@ def plan(
     seed: int = 0,
     check_fit: bool = True,
     warm_start: PlanResult | Any | None = None,
+    refine: PlanResult | list[Grasp] | None = None,
 ) -> PlanResult:
     """Plan ranked, collision-free grasps.
 
@@ -51,6 +52,9 @@ def plan(
         warm_start: a previous result of ``sgd-icp`` or ``as-icp`` (or its ``particles``) for the
             same gripper: re-plan from its particles moved by the object's apparent motion, with
             a few iterations instead of a plan from scratch (:mod:`shapegrasp.planners.warm`).
+        refine: grasps to refine instead of planning from scratch (another planner's, in the
+            input cloud's frame): each starts a particle, none comes back worse
+            (:mod:`shapegrasp.planners.refine`; sgd-icp and as-icp).
 
     Returns:
         :class:`PlanResult` with grasps in the input cloud's frame, best first.
@@ -65,7 +69,13 @@ def plan(
         scene = prepare(np.asarray(scene, dtype=np.float64), table="auto", seed=seed)
     import torch
 
-    if warm_start is not None:
+    if warm_start is not None and refine is not None:
+        raise ConfigError("give warm_start or refine, not both")
+    if refine is not None:
+        from shapegrasp.planners.refine import plan_refine
+
+        result = plan_refine(method, scene, g, config, torch.device(device), int(seed), refine)
+    elif warm_start is not None:
         from shapegrasp.planners.warm import plan_warm
 
         result = plan_warm(method, scene, g, config, torch.device(device), int(seed), warm_start)

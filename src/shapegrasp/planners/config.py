@@ -140,8 +140,9 @@ class RankingConfig:
 class WarmConfig:
     """Re-planning from the previous result (``plan(..., warm_start=...)``, :mod:`shapegrasp.planners.warm`)."""
 
-    per_preshape: int = 8  # previous particles kept per preshape, best first
-    sgd_iterations: int = 8  # then SGD-ICP iterations with the whole inner surface
+    particles: int = 80  # the best previous particles kept (returned grasps first, then by score; any preshape)
+    sgd_iterations: int = 8  # SGD-ICP iterations with the whole inner surface
+    max_grasps: int = 50  # ranked grasps returned (the exact test stops once this many are free)
     motion_iterations: int = 20  # ICP iterations estimating the object's apparent motion between the clouds
     motion_trim: float = 0.01  # m: pairs farther apart than this are left out of the motion estimate
     min_overlap: float = 0.5  # share of the previous object points that must find a new one after the alignment; fewer: plan from scratch
@@ -451,8 +452,8 @@ def _validate(cfg: Any) -> None:
         raise ConfigError(f"com_radius must be positive or null, got {cfg.com_radius!r}")
     wc = getattr(cfg, "warm", None)
     if wc is not None:
-        if wc.per_preshape < 1 or wc.motion_iterations < 1:
-            raise ConfigError("warm.per_preshape and warm.motion_iterations must be at least 1")
+        if wc.particles < 1 or wc.motion_iterations < 1 or wc.max_grasps < 1:
+            raise ConfigError("warm.particles, warm.max_grasps and warm.motion_iterations must be at least 1")
         _non_negative(wc, "sgd_iterations")
         if not (wc.motion_trim > 0 and wc.max_motion > 0 and 0.0 <= wc.min_overlap <= 1.0):
             raise ConfigError("warm.motion_trim and warm.max_motion must be positive, warm.min_overlap within [0, 1]")

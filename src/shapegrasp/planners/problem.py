@@ -74,7 +74,8 @@ class Problem:
 
     @property
     def J(self) -> int:
-        return self.P * self.n
+        """Particles (``P × n`` for a plan from scratch; a warm start keeps the best few of any preshape)."""
+        return int(self.preshape.shape[0])
 
     def object_normals(self) -> Tensor:
         """``(N, 3)`` unit normals of R (PCA, facing the sensor when it is known); computed once."""

@@ -234,8 +234,10 @@ def rank_particles(
     pregrasp: bool = True,
     margin: float = 0.0,
     ranking=None,
+    chunk: int = 64,
 ) -> tuple[Tensor, Evaluation, int, Tensor]:
-    """Collision-free particles, best first, at most ``max_grasps`` of them.
+    """Collision-free particles, best first, at most ``max_grasps`` of them (the exact test runs
+    ``chunk`` candidates at a time in score order and stops once enough are free).
 
     Candidates are ordered by :func:`ranking_score` (the thesis: increasing loss); with
     ``ranking.advance`` the best ``ranking.advance_candidates`` are first pushed in along their
@@ -266,7 +268,7 @@ def rank_particles(
         score = score.clone()
         score[top] = ranking_score(ranking, loss_t, me_t, cd_t, contacts_of(pb, moved, pre), scale, weights)
     by_score = torch.argsort(-score, stable=True)
-    order, clear, free, checked = free_in_order(pb, theta, pb.preshape, by_score, max_grasps, pregrasp, margin)
+    order, clear, free, checked = free_in_order(pb, theta, pb.preshape, by_score, max_grasps, pregrasp, margin, chunk=chunk)
     return order, Evaluation(loss, me, cd, clear, free, score, final_contacts), checked, theta
 
 

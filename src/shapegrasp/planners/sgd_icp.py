@@ -33,10 +33,14 @@ def plan_sgd_icp(planning_input, gripper, cfg: SGDICPConfig, device: torch.devic
     return finish("sgd-icp", pb, theta, converged, cfg, planning_input, timer, hist)
 
 
-def finish(method, pb, theta, converged, cfg, planning_input, timer: StageTimer, hist, energy=None, extra_stats=None) -> PlanResult:
-    """Rank the particles (:func:`~shapegrasp.planners.select.rank_particles`) and package them."""
+def finish(
+    method, pb, theta, converged, cfg, planning_input, timer: StageTimer, hist, energy=None, extra_stats=None, max_grasps=None, chunk=64
+) -> PlanResult:
+    """Rank the particles (:func:`~shapegrasp.planners.select.rank_particles`) and package them
+    (at most ``max_grasps``, default the config's)."""
+    limit = cfg.max_grasps if max_grasps is None else max_grasps
     order, ev, checked, theta = rank_particles(
-        pb, theta, cfg.w_com, cfg.w_ct, cfg.max_grasps, margin=cfg.clearance_margin, ranking=getattr(cfg, "ranking", None)
+        pb, theta, cfg.w_com, cfg.w_ct, limit, margin=cfg.clearance_margin, ranking=getattr(cfg, "ranking", None), chunk=chunk
     )
     score = -ev.loss if ev.score is None else ev.score
     grasps = to_grasps(pb, theta, order, ev, score, planning_input.T_cloud_plan, energy=energy)

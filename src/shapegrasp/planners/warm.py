@@ -7,7 +7,9 @@ object cloud they were matched to. ``plan(new_view, ..., warm_start=previous)`` 
 
 1. estimates the object's apparent motion between the two clouds (:func:`estimate_motion`, a
    trimmed point-to-point ICP from the centroid shift; the object moved, or the camera did),
-2. moves the best ``warm.per_preshape`` particles of every preshape by it,
+2. moves the best ``warm.particles`` previous particles (its grasps in their order first, then
+   the rest by score, whatever their preshape: without the Stein phase nothing needs them in
+   equal blocks per preshape) by it,
 3. runs ``warm.sgd_iterations`` SGD-ICP iterations on the new cloud with the whole inner surface
    (no mini-batch ramp: the particles are already near their optimum), and
 4. ranks them as a plan from scratch does (collision test with the approach, contact ranking).
@@ -16,7 +18,7 @@ The Stein phase is not repeated. The particles of the previous plan are already 
 measured on household-val views, Stein updates from converged particles move them off the
 surface: on a mug seen twice from the same place, three updates turned the best match from
 6.8 mm rms into 16-41 mm whatever the driving weight γ (0 to 1), because the repulsion, scaled by
-the median bandwidth of only ``per_preshape`` particles, is made for exploring from scratch.
+the median bandwidth of a few particles per preshape, is made for exploring from scratch.
 
 When the two clouds do not overlap after the alignment (another object, a motion beyond
 ``warm.max_motion``) the plan starts from scratch instead and says so in
@@ -59,14 +61,10 @@ class ParticleState:
     preshape: np.ndarray
     object_points: np.ndarray
 
-    def best_per_preshape(self, m: int) -> tuple[np.ndarray, np.ndarray]:
-        """The first ``m`` particles of every preshape, preshape-major: ``(poses (P*m', 7), preshape)``
-        with ``m'`` = min(m, the smallest count of any preshape)."""
-        shapes = np.unique(self.preshape)
-        counts = [int((self.preshape == p).sum()) for p in shapes]
-        m = max(1, min(int(m), min(counts)))
-        idx = np.concatenate([np.nonzero(self.preshape == p)[0][:m] for p in shapes])
-        return self.poses[idx], self.preshape[idx]
+    def best(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The first ``k`` particles (best first): ``(poses (k', 7), preshape (k',))``."""
+        k = max(1, min(int(k), len(self.poses)))
+        return self.poses[:k], self.preshape[:k]
 
 
 def particle_state(method: str, pb, theta: torch.Tensor, order: torch.Tensor, score: torch.Tensor, T_cloud_plan) -> ParticleState:
@@ -224,21 +222,17 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
         result.stats.extra["warm_start"] = {**info, "used": False, "reason": f"planned from scratch: {why}"}
         return result
 
-    poses, pre = state.best_per_preshape(w.per_preshape)
-    m = len(poses) // len(np.unique(pre))
-    P = len(gripper.preshapes)
-    if len(np.unique(pre)) != P:
-        raise ConfigError("warm_start: the previous plan does not cover every preshape of this gripper")
+    poses, pre = state.best(w.particles)
     T_new_prev = torch.as_tensor(motion.pose)
     T_plan_cloud = tf.invert_pose(torch.as_tensor(np.asarray(planning_input.T_cloud_plan, dtype=np.float64)))
     moved = tf.compose_poses(T_new_prev.expand(len(poses), 7), torch.as_tensor(poses))
     theta_plan = tf.compose_poses(T_plan_cloud.expand(len(poses), 7), moved)
 
-    lean = replace(cfg, init=replace(cfg.init, method="fibonacci", per_preshape=m, top_down=0, surface=0))
+    lean = replace(cfg, init=replace(cfg.init, method="fibonacci", per_preshape=1, top_down=0, surface=0))
     pb = problem_for(planning_input, gripper, lean, device, seed)
     pb.theta0 = theta_plan.to(device=device, dtype=pb.dtype)
-    pb.n = m
     pb.preshape = torch.as_tensor(pre, device=device, dtype=torch.long)
+    pb.n = 0  # not in equal blocks per preshape (nothing here needs them)
     timer.lap("setup")
     hist = History()
     theta = pb.theta0
@@ -246,4 +240,6 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
     theta, converged = run_sgd(pb, theta, loop, hist)
     timer.lap("optimise")
     info.update(used=True, particles=int(pb.J), sgd_iterations=int(w.sgd_iterations))
-    return finish(method, pb, theta, converged, cfg, planning_input, timer, hist, extra_stats={"warm_start": info})
+    return finish(
+        method, pb, theta, converged, cfg, planning_input, timer, hist, extra_stats={"warm_start": info}, max_grasps=w.max_grasps, chunk=16
+    )
