@@ -240,6 +240,18 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
     theta, converged = run_sgd(pb, theta, loop, hist)
     timer.lap("optimise")
     info.update(used=True, particles=int(pb.J), sgd_iterations=int(w.sgd_iterations))
+    # a few grasps wanted: test a few candidates at a time; many: the usual chunks (fewer calls)
+    chunk = 16 if w.max_grasps <= 16 else 64
     return finish(
-        method, pb, theta, converged, cfg, planning_input, timer, hist, extra_stats={"warm_start": info}, max_grasps=w.max_grasps, chunk=16
+        method,
+        pb,
+        theta,
+        converged,
+        cfg,
+        planning_input,
+        timer,
+        hist,
+        extra_stats={"warm_start": info},
+        max_grasps=w.max_grasps,
+        chunk=chunk,
     )
