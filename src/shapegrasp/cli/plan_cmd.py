@@ -33,6 +33,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--viewpoint", nargs=3, type=float, metavar=("X", "Y", "Z"), help="sensor position in the cloud frame")
     p.add_argument("--method", default="as-icp", help="sgd-icp, as-icp, hybrid, energy, antipodal or random (default as-icp)")
     p.add_argument("--config", help="YAML file overriding planner options")
+    p.add_argument(
+        "--init",
+        choices=["fibonacci", "gmm"],
+        help="initial poses of sgd-icp/as-icp/hybrid: fibonacci (default) or gmm (the thesis's four heuristic Gaussian means, Fig 4.3a)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-fit-check", action="store_true", help="plan even if the object looks wider than the gripper opening")
     p.add_argument(
@@ -93,6 +98,15 @@ def cmd_plan(args: argparse.Namespace) -> int:
     inp = prepare(points, table=_table_arg(args.table), voxel=args.voxel, crop=crop, viewpoint=viewpoint, seed=args.seed)
     t_prep = t_read + time.perf_counter() - t0
     config = load_config(args.method, args.config) if args.config else None
+    if args.init:
+        import dataclasses
+
+        from shapegrasp.planners.registry import REGISTRY
+
+        config = REGISTRY.get(args.method).config(config)
+        if not hasattr(config, "init"):
+            raise ConfigError(f"--init applies to sgd-icp, as-icp and hybrid, not {args.method}")
+        config = dataclasses.replace(config, init=dataclasses.replace(config.init, method=args.init))
     seeds = None
     if args.refine:
         from shapegrasp.planners.result import PlanResult

@@ -25,6 +25,7 @@ __all__ = [
     "fibonacci_sphere",
     "fibonacci_quarter_sphere",
     "look_at_rotation",
+    "heuristic_means",
     "approach_poses",
     "top_down_poses",
     "fibonacci_init",
@@ -139,6 +140,40 @@ def fibonacci_init(
     if n_top_down > 0:
         poses.append(top_down_poses(min(n_top_down, n), center, radius, tcp_offset, dtype=center.dtype))
     return torch.cat(poses, dim=0)[:n]
+
+
+def heuristic_means(
+    center: Float[Tensor, "3"],
+    radius: float,
+    facing: tuple[float, float, float] = (-1.0, 0.0, 0.0),
+    points: Float[Tensor, "N 3"] | None = None,
+    elevation: float = math.radians(30.0),
+) -> Float[Tensor, "4 7"]:
+    """The four heuristic Gaussian means of Figure 4.3a, as TCP poses ``radius`` from ``center``
+    approaching it: two from straight above, closing across the object's narrow horizontal axis
+    (the minor principal axis of ``points`` in x-y; world y without points) and across its long
+    one, and two from the robot's side (``facing``, ``elevation`` above the horizontal), closing
+    horizontally and vertically."""
+    dt, dev = center.dtype, center.device
+    minor = torch.tensor([0.0, 1.0], dtype=dt, device=dev)
+    if points is not None and len(points) >= 3:
+        xy = points[:, :2].to(dt) - points[:, :2].to(dt).mean(0)
+        _, vecs = torch.linalg.eigh(xy.T @ xy)
+        minor = vecs[:, 0]
+    down = torch.tensor([[0.0, 0.0, 1.0]], dtype=dt, device=dev)
+    ang = math.atan2(float(minor[1]), float(minor[0])) - 0.5 * math.pi
+    want = torch.cat([minor, minor.new_zeros(1)])
+    rolls = []
+    for a in (ang, -ang):  # the roll that puts the closing axis (+y) on the minor axis
+        q = approach_poses(down, center, radius, 0.0, torch.tensor([a], dtype=dt, device=dev))[0, 3:]
+        rolls.append((abs(float(quat.rotate(q, torch.tensor([0.0, 1.0, 0.0], dtype=dt, device=dev)) @ want)), a))
+    a = max(rolls)[1]
+    f = torch.tensor(facing, dtype=dt, device=dev)
+    f = f / f[:2].norm().clamp_min(1e-12)
+    side = torch.stack([math.cos(elevation) * f[0], math.cos(elevation) * f[1], torch.tensor(math.sin(elevation), dtype=dt, device=dev)])
+    dirs = torch.cat([down, down, side[None], side[None]])
+    roll = torch.tensor([a, a + 0.5 * math.pi, 0.0, 0.5 * math.pi], dtype=dt, device=dev)
+    return approach_poses(dirs, center, radius, 0.0, roll)
 
 
 def gaussian_mixture_init(

@@ -47,7 +47,9 @@ class InitConfig:
     clearance: float = 0.04  # TCP starts this far outside the object's bounding sphere, m
     min_elevation_deg: float = 10.0  # lowest approach elevation above the table, degrees
     facing: tuple[float, float, float] | None = None  # robot direction in the planning frame; None: towards the viewpoint, else -x
-    gmm_means: tuple[tuple[float, ...], ...] = ()  # mixture means, flange poses (x y z qw qx qy qz) in the planning frame
+    gmm_means: tuple[
+        tuple[float, ...], ...
+    ] = ()  # mixture means, flange poses (x y z qw qx qy qz) in the planning frame; () = the thesis's 4 heuristic means
     gmm_std_translation: float = 0.02  # m
     gmm_std_rotation_deg: float = 15.0  # degrees
 
@@ -429,8 +431,6 @@ def _validate(cfg: Any) -> None:
         raise ConfigError(f"init.method must be 'fibonacci' or 'gmm', got {init.method!r}")
     if init.per_preshape < 1 or init.top_down < 0 or init.surface < 0 or init.top_down + init.surface > init.per_preshape:
         raise ConfigError("init.per_preshape must be >= 1 and init.top_down + init.surface between 0 and per_preshape")
-    if init.method == "gmm" and not init.gmm_means:
-        raise ConfigError("init.method 'gmm' needs init.gmm_means (flange poses x y z qw qx qy qz)")
     for m in init.gmm_means:
         if len(m) != 7:
             raise ConfigError("each init.gmm_means entry needs 7 numbers (x y z qw qx qy qz)")

@@ -124,13 +124,15 @@ def initial_tcp_poses(
     tcp: Tensor,
     generator: torch.Generator,
     surface: tuple[Tensor, Tensor] | None = None,
+    points: Tensor | None = None,
 ) -> Tensor:
     """``(n, 7)`` TCP-frame start poses shared by every preshape.
 
     Fibonacci: TCP on a sphere of ``radius`` around the CoM, approaching it, with ``init.surface``
     of them anchored on the object instead (:func:`~shapegrasp.geometry.sampling.surface_init` on
-    ``surface = (points, normals)``). Gaussian mixture: the user's means are flange poses; they are
-    moved to the TCP of the first preshape.
+    ``surface = (points, normals)``). Gaussian mixture: the user's means are flange poses, moved to
+    the TCP of the first preshape; without any, the four heuristic means of Figure 4.3a
+    (:func:`~shapegrasp.geometry.sampling.heuristic_means`, from the object ``points``).
     """
     n = init.per_preshape
     if init.method == "fibonacci":
@@ -144,8 +146,11 @@ def initial_tcp_poses(
             n, com, radius, 0.0, n_top_down=init.top_down, facing=facing, min_elevation=math.radians(init.min_elevation_deg)
         )
         return fib if anchored is None else torch.cat([fib, anchored.to(fib.dtype)])
-    means = torch.as_tensor(init.gmm_means, dtype=com.dtype, device=com.device)  # (M, 7) flange poses
-    means = torch.cat([means[:, :3] + Q.rotate(Q.normalize(means[:, 3:]), tcp[0].expand(len(means), 3)), Q.normalize(means[:, 3:])], -1)
+    if init.gmm_means:
+        means = torch.as_tensor(init.gmm_means, dtype=com.dtype, device=com.device)  # (M, 7) flange poses
+        means = torch.cat([means[:, :3] + Q.rotate(Q.normalize(means[:, 3:]), tcp[0].expand(len(means), 3)), Q.normalize(means[:, 3:])], -1)
+    else:  # the thesis's four heuristic means (Figure 4.3a), TCP poses
+        means = sampling.heuristic_means(com, radius, facing, None if points is None else points.to(com.dtype))
     return sampling.gaussian_mixture_init(n, means, init.gmm_std_translation, math.radians(init.gmm_std_rotation_deg), generator=generator)
 
 
@@ -245,7 +250,9 @@ def build_problem(
     facing = facing_direction(init, getattr(planning_input, "viewpoint", None), com_np)
     radius = obj_radius + init.clearance
     surface = None if normals is None else (torch.as_tensor(R_np), torch.as_tensor(normals))
-    theta_n = initial_tcp_poses(init, com.cpu().to(torch.float64), radius, facing, tcp.cpu().to(torch.float64), gen, surface)
+    theta_n = initial_tcp_poses(
+        init, com.cpu().to(torch.float64), radius, facing, tcp.cpu().to(torch.float64), gen, surface, torch.as_tensor(R_np)
+    )
     n = theta_n.shape[0]
     theta0 = theta_n.to(device=device, dtype=dtype).repeat(P, 1)  # (P * n, 7), preshape-major
     preshape = torch.arange(P, device=device).repeat_interleave(n)
