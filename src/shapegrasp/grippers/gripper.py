@@ -140,6 +140,18 @@ class Gripper:
             "self_contacts": {p.name: [[c.body1, c.body2, round(c.depth, 5)] for c in p.self_contacts] for p in self.preshapes},
         }
 
+    def preshape_of(self, name: str, index: int = -1) -> Preshape:
+        """The preshape a grasp names: by ``index`` when that preshape has ``name``, else by name."""
+        if 0 <= index < len(self.preshapes) and self.preshapes[index].name == name:
+            return self.preshapes[index]
+        for p in self.preshapes:
+            if p.name == name:
+                return p
+        raise GripperError(
+            f"grasp preshape {name!r} is not a preshape of gripper {self.name!r} "
+            f"({', '.join(p.name for p in self.preshapes)}); use the gripper it was planned for"
+        )
+
     def preshape_mesh(self, index: int) -> trimesh.Trimesh:
         """The hand at preshape ``index`` as one triangle mesh in the gripper frame: the convex
         collision parts of the model, posed by forward kinematics at the preshape's joints (what

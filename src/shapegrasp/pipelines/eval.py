@@ -271,7 +271,7 @@ class _Worker:
             rec["n_points"] = rec["n_object_points"] = int(len(points))
         if self.save_views is not None:
             np.savez_compressed(
-                self.save_views / f"{_safe(spec.key)}.npz",
+                self.save_views / f"{key_filename(spec.key)}.npz",
                 points=points,
                 labels=labels,
                 **({} if viewpoint is None else {"viewpoint": viewpoint}),
@@ -343,10 +343,11 @@ class _Worker:
         frame = dict(result.frame)
         frame["harness"] = {"object": spec.object, "yaw": spec.yaw, "scale": info["scale"], "gripper": self.config.gripper}
         result = replace(result, frame=frame)
-        result.save(self.save_plans / f"{_safe(spec.key)}.json")
+        result.save(self.save_plans / f"{key_filename(spec.key)}.json")
 
 
-def _safe(key: str) -> str:
+def key_filename(key: str) -> str:
+    """The file name of a trial key in ``views/`` and ``plans/`` (characters a file system might not take replaced)."""
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in key)
 
 

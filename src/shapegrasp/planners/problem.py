@@ -20,7 +20,7 @@ from shapegrasp.grippers.gripper import Gripper
 from shapegrasp.planners.config import InitConfig
 from shapegrasp.planners.matching import ObjectField, StackedField
 
-__all__ = ["Problem", "build_problem", "problem_for", "initial_tcp_poses", "facing_direction", "shadow_points"]
+__all__ = ["Problem", "build_problem", "problem_for", "problem_with_particles", "initial_tcp_poses", "facing_direction", "shadow_points"]
 
 
 @dataclass
@@ -90,10 +90,9 @@ class Problem:
     def inner_surface(self) -> tuple[Tensor, Tensor]:
         """Each particle's matched inner surface and its weights, ``(J, Ns, 3)`` and ``(J, Ns)``
         (gathered once per preshape assignment, not every iteration)."""
-        key = self.__dict__.get("_S_key")
-        if key is None or key[0] is not self.preshape or key[1] != self.preshape.shape[0]:
+        if self.__dict__.get("_S_for") is not self.preshape:
             self.__dict__["_S_of"] = (self.S_tcp[self.preshape], self.S_w[self.preshape])
-            self.__dict__["_S_key"] = (self.preshape, self.preshape.shape[0])
+            self.__dict__["_S_for"] = self.preshape
         return self.__dict__["_S_of"]
 
     def collision_batch(self) -> Tensor:
@@ -314,3 +313,17 @@ def problem_for(planning_input, gripper: Gripper, cfg, device: torch.device, see
         occluded_weight=getattr(cfg, "occluded_weight", 1.0),
         occlusion_along=getattr(cfg, "occlusion_along", "ray"),
     )
+
+
+def problem_with_particles(planning_input, gripper: Gripper, cfg, device: torch.device, seed: int, theta: Tensor, preshape) -> Problem:
+    """:func:`problem_for` whose particles are given: TCP-frame poses ``theta (K, 7)`` in the
+    planning frame with their preshape indices ``(K,)``, any mix of preshapes (warm starts, refined
+    grasps). ``n`` is 0: the particles are not in equal blocks per preshape, so no Stein phase."""
+    from dataclasses import replace
+
+    lean = replace(cfg, init=replace(cfg.init, method="fibonacci", per_preshape=1, top_down=0, surface=0))  # no initial poses to sample
+    pb = problem_for(planning_input, gripper, lean, device, seed)
+    pb.theta0 = torch.as_tensor(theta).to(device=device, dtype=pb.dtype)
+    pb.preshape = torch.as_tensor(np.asarray(preshape), device=device, dtype=torch.long)
+    pb.n = 0
+    return pb

@@ -20,8 +20,6 @@ planner put them, one per grasp, and SVGD needs a population per preshape (docs/
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import torch
 
@@ -45,15 +43,7 @@ def _seeds(grasps, gripper) -> tuple[np.ndarray, np.ndarray]:
     grasps = list(grasps)
     if not grasps:
         raise ConfigError("refine: no grasps to refine")
-    names = {p.name: p.index for p in gripper.preshapes}
-    pre = []
-    for g in grasps:
-        i = int(getattr(g, "preshape_index", -1))
-        if not (0 <= i < len(gripper.preshapes) and gripper.preshapes[i].name == g.preshape):
-            if g.preshape not in names:
-                raise ConfigError(f"refine: preshape {g.preshape!r} is not a preshape of the {gripper.name} gripper")
-            i = names[g.preshape]
-        pre.append(i)
+    pre = [gripper.preshape_of(g.preshape, int(getattr(g, "preshape_index", -1))).index for g in grasps]
     poses = np.asarray([np.asarray(g.pose, dtype=np.float64) for g in grasps])
     if poses.shape[1:] != (7,) or not np.isfinite(poses).all():
         raise ConfigError("refine: every grasp needs a finite pose (x y z qw qx qy qz)")
@@ -63,7 +53,7 @@ def _seeds(grasps, gripper) -> tuple[np.ndarray, np.ndarray]:
 def plan_refine(method: str, planning_input, gripper, cfg, device: torch.device, seed: int, grasps):
     """Refine ``grasps`` (a PlanResult or a list of Grasps, in the input cloud's frame) with ``method``."""
     from shapegrasp.planners.icp import History, SGDLoop, run_sgd
-    from shapegrasp.planners.problem import problem_for
+    from shapegrasp.planners.problem import problem_with_particles
     from shapegrasp.planners.select import grasp_free, matching_metrics
     from shapegrasp.planners.sgd_icp import finish
     from shapegrasp.planners.stats import StageTimer
@@ -72,16 +62,13 @@ def plan_refine(method: str, planning_input, gripper, cfg, device: torch.device,
         raise ConfigError(f"refining grasps is done by {' and '.join(REFINE_METHODS)}, not {method}")
     flange, pre = _seeds(grasps, gripper)
     timer = StageTimer()
-    lean = replace(cfg, init=replace(cfg.init, method="fibonacci", per_preshape=1, top_down=0, surface=0))
-    pb = problem_for(planning_input, gripper, lean, device, seed)
     T_plan_cloud = tf.invert_pose(torch.as_tensor(np.asarray(planning_input.T_cloud_plan, dtype=np.float64)))
     f_plan = tf.compose_poses(T_plan_cloud.expand(len(flange), 7), torch.as_tensor(flange))
     q = Q.normalize(f_plan[:, 3:])
-    tcp = pb.tcp[torch.as_tensor(pre)].to(torch.float64).cpu()
-    theta0 = torch.cat([f_plan[:, :3] + Q.rotate(q, tcp), q], dim=-1).to(device=device, dtype=pb.dtype)  # TCP-frame poses
-    pb.theta0 = theta0
-    pb.preshape = torch.as_tensor(pre, device=device, dtype=torch.long)
-    pb.n = 0  # one particle per given grasp, not blocks per preshape
+    tcp = torch.as_tensor(np.asarray([gripper.preshapes[i].tcp for i in pre], dtype=np.float64))
+    theta_plan = torch.cat([f_plan[:, :3] + Q.rotate(q, tcp), q], dim=-1)  # TCP-frame poses, one per given grasp
+    pb = problem_with_particles(planning_input, gripper, cfg, device, seed, theta_plan, pre)
+    theta0 = pb.theta0
     timer.lap("setup")
     iterations = cfg.sgd_iterations if method == "as-icp" else cfg.iterations
     hist = History()

@@ -28,7 +28,7 @@ When the two clouds do not overlap after the alignment (another object, a motion
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -192,7 +192,7 @@ def _check_state(state, gripper) -> ParticleState:
 def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, seed: int, warm_start):
     """A plan of ``method`` (sgd-icp or as-icp) that starts from ``warm_start``'s particles."""
     from shapegrasp.planners.icp import History, SGDLoop, run_sgd
-    from shapegrasp.planners.problem import problem_for
+    from shapegrasp.planners.problem import problem_with_particles
     from shapegrasp.planners.registry import REGISTRY
     from shapegrasp.planners.sgd_icp import finish
     from shapegrasp.planners.stats import StageTimer
@@ -228,11 +228,7 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
     moved = tf.compose_poses(T_new_prev.expand(len(poses), 7), torch.as_tensor(poses))
     theta_plan = tf.compose_poses(T_plan_cloud.expand(len(poses), 7), moved)
 
-    lean = replace(cfg, init=replace(cfg.init, method="fibonacci", per_preshape=1, top_down=0, surface=0))
-    pb = problem_for(planning_input, gripper, lean, device, seed)
-    pb.theta0 = theta_plan.to(device=device, dtype=pb.dtype)
-    pb.preshape = torch.as_tensor(pre, device=device, dtype=torch.long)
-    pb.n = 0  # not in equal blocks per preshape (nothing here needs them)
+    pb = problem_with_particles(planning_input, gripper, cfg, device, seed, theta_plan, pre)
     timer.lap("setup")
     hist = History()
     theta = pb.theta0

@@ -150,19 +150,7 @@ AXIS_COLORS = ("#e41a1c", "#2ca02c", "#1f4fd6")  # x red, y green, z blue
 
 def _preshape_of(grasp, gripper):
     """The gripper preshape a grasp was planned with (by index, checked against the name)."""
-    pres = gripper.preshapes
-    i = int(getattr(grasp, "preshape_index", -1))
-    if 0 <= i < len(pres) and pres[i].name == grasp.preshape:
-        return pres[i]
-    for p in pres:
-        if p.name == grasp.preshape:
-            return p
-    from shapegrasp.errors import GripperError
-
-    raise GripperError(
-        f"grasp preshape {grasp.preshape!r} is not a preshape of gripper {gripper.name!r} "
-        f"({', '.join(p.name for p in pres)}); draw it with the gripper it was planned for"
-    )
+    return gripper.preshape_of(grasp.preshape, int(getattr(grasp, "preshape_index", -1)))
 
 
 def pose_points(pose: np.ndarray, points_grip: np.ndarray) -> np.ndarray:

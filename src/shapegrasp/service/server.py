@@ -352,9 +352,8 @@ class GraspServer:
         particles = 0
         if init is not None:
             particles = init.per_preshape * (1 if method in ("hybrid", "energy") else len(gripper.preshapes))
-        for a, b in (("surface_points", "approach_rotations"),):
-            if hasattr(cfg, a):
-                particles = getattr(cfg, a) * getattr(cfg, b) * 2
+        if hasattr(cfg, "surface_points"):  # antipodal: seeds x rotations, both closing directions
+            particles = cfg.surface_points * cfg.approach_rotations * 2
         if hasattr(cfg, "samples"):
             particles = cfg.samples
         iterations = int(getattr(cfg, "iterations", 0) or 0)

@@ -134,7 +134,7 @@ class PlanView:
     def _add_grasp(self, r: int, g) -> None:
         sc = self.server.scene
         base = f"{self.root}/grasps/{r}"
-        mesh = self.gripper.preshape_mesh(int(_preshape_index(g, self.gripper)))
+        mesh = self.gripper.preshape_mesh(self.gripper.preshape_of(g.preshape, g.preshape_index).index)
         pose = np.asarray(g.pose, dtype=np.float64)
         kw = {"position": pose[:3], "wxyz": pose[3:] / np.linalg.norm(pose[3:])}
         v, f = np.asarray(mesh.vertices, dtype=np.float32), np.asarray(mesh.faces, dtype=np.uint32)
@@ -185,27 +185,11 @@ class PlanView:
                 self.slider.value = r + 1
 
 
-def _preshape_index(grasp, gripper) -> int:
-    i = int(getattr(grasp, "preshape_index", -1))
-    if 0 <= i < len(gripper.preshapes) and gripper.preshapes[i].name == grasp.preshape:
-        return i
-    for p in gripper.preshapes:
-        if p.name == grasp.preshape:
-            return p.index
-    from shapegrasp.errors import GripperError
-
-    raise GripperError(f"grasp preshape {grasp.preshape!r} is not a preshape of the {gripper.name} gripper")
-
-
 def _trial_files(run: Path) -> list[tuple[str, Path]]:
     """``(label, folder)`` of every eval run under ``run`` (itself, or a compare run's methods)."""
     if (run / "trials.jsonl").is_file():
         return [(run.name, run)]
     return [(d.name, d) for d in sorted(run.iterdir()) if d.is_dir() and (d / "trials.jsonl").is_file()]
-
-
-def _safe(key: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in key)
 
 
 class RunView:
@@ -307,6 +291,7 @@ class RunView:
 
     def show(self, index: int) -> None:
         from shapegrasp.geometry import transforms as tf
+        from shapegrasp.pipelines.eval import key_filename
 
         if not self.records:
             return
@@ -316,7 +301,7 @@ class RunView:
             self._clear()
             sc = self.server.scene
             run_dir = self.runs[self.label][0]
-            view = run_dir / "views" / f"{_safe(rec['key'])}.npz"
+            view = run_dir / "views" / f"{key_filename(rec['key'])}.npz"
             centre, size = np.zeros(3), 0.2
             if view.is_file():
                 with np.load(view) as z:
@@ -350,8 +335,7 @@ class RunView:
             g = rec.get("grasp")
             if g:
                 gripper = self.gripper()
-                idx = next((p.index for p in gripper.preshapes if p.name == g["preshape"]), 0)
-                mesh = gripper.preshape_mesh(idx)
+                mesh = gripper.preshape_mesh(gripper.preshape_of(g["preshape"]).index)
                 pose = np.asarray(g["pose"], dtype=np.float64)
                 color = (40, 170, 70) if rec.get("success") else SELECTED_RGB
                 self.nodes["hand"] = sc.add_mesh_simple(
