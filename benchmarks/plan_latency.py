@@ -163,7 +163,7 @@ def main() -> int:
         ("kg3", "sgd-icp", {"init": {"per_preshape": 16, "top_down": 4}}, "3 x 16, 50 SGD"),
         ("barrett", "as-icp", {"init": {"per_preshape": 30, "top_down": 6}}, "2 x 30, 15 SVGD + 25 SGD"),
         ("franka", "sgd-icp", {"init": {"per_preshape": 16, "top_down": 4}}, "10 x 16, 50 SGD"),
-        ("franka", "hybrid", {}, "100, 40 SVGD+Adam, shipped pose model"),
+        ("franka", "hybrid", {}, "10 x 30, 15 SVGD (+ energy) + 25 SGD, shipped model"),
         ("franka", "energy", {}, "100, 40 SVGD+Adam, energy only"),
         ("franka", "antipodal", {}, "GPD-style sampling"),
         ("franka", "random", {}, "500 random poses"),

@@ -19,7 +19,7 @@ from shapegrasp.pipelines.train import TrainConfig, train
 SMALL = EnergyModelConfig(conv_widths=(16, 16, 32, 32, 64), feature_dim=16, mlp_widths=(32, 32, 16), object_points=64, gripper_points=32)
 
 
-@pytest.mark.parametrize("variant", ["pose", "posed"])
+@pytest.mark.parametrize("variant", ["pose", "posed", "local"])
 def test_energy_is_invariant_to_point_order(variant):
     torch.manual_seed(0)
     m = EnergyModel(
@@ -75,8 +75,8 @@ def synthetic_views(n_views=12, seed=0):
     return views, g
 
 
-@pytest.mark.parametrize("scheme", ["balanced", "group"])
-def test_loss_decreases_on_separable_data(tmp_path, scheme):
+@pytest.mark.parametrize(("scheme", "variant"), [("balanced", "pose"), ("group", "pose"), ("group", "local")])
+def test_loss_decreases_on_separable_data(tmp_path, scheme, variant):
     views, g = synthetic_views()
     cfg = TrainConfig(
         epochs=10,
@@ -84,7 +84,7 @@ def test_loss_decreases_on_separable_data(tmp_path, scheme):
         lr=3e-3,
         val_fraction=0.25,
         seed=0,
-        model=SMALL,
+        model=EnergyModelConfig(**{**SMALL.__dict__, "variant": variant, "local_widths": (16, 32)}),
         pairs=PairConfig(scheme=scheme, positives_per_group=32, local_translation=0.05),
     )
     model, hist = train(views, g, cfg, tmp_path / "m", progress=False)
@@ -93,6 +93,20 @@ def test_loss_decreases_on_separable_data(tmp_path, scheme):
     assert hist[-1]["val_gap"] > 0
     assert (tmp_path / "m" / "log.csv").read_text().count("\n") == 11
     assert (tmp_path / "m" / "training.png").stat().st_size > 5000
+    # held-out views of new blobs: the labelled positives rank above the labelled negatives
+    held, _ = synthetic_views(4, seed=7)
+    from shapegrasp.energy.field import EnergyField
+
+    wins = []
+    for v in held:
+        ef = EnergyField(model, torch.as_tensor(v.object_points, dtype=torch.float32), torch.as_tensor(v.com, dtype=torch.float32), g, 0)
+        tcp = torch.as_tensor(
+            v.poses[:, :3] + Q.rotate(torch.as_tensor(v.poses[:, 3:]), torch.as_tensor(g.preshapes[0].tcp).expand(len(v.poses), 3)).numpy()
+        )
+        with torch.no_grad():
+            e = ef.energy(torch.cat([tcp, torch.as_tensor(v.poses[:, 3:])], 1).float(), torch.as_tensor(v.preshape)).numpy()
+        wins.append((e[v.success][:, None] < e[~v.success][None, :]).mean())
+    assert np.mean(wins) > 0.9
 
 
 def test_pairs_follow_each_scheme():

@@ -35,7 +35,7 @@ def _options(model: str) -> dict[str, dict]:
     return {
         "random": {"samples": 100},
         "sgd-icp": {"iterations": 8, "init": SMALL_INIT},
-        "hybrid": {"model": model, "iterations": 5, "init": SMALL_INIT},
+        "hybrid": {"model": model, "svgd_iterations": 3, "sgd_iterations": 5, "init": SMALL_INIT},
     }
 
 
@@ -103,7 +103,7 @@ def test_report_files_are_complete(compared):
         assert d["groups"] == (1 if executed == 2 else 0)
         if d["groups"]:
             assert d["translation_m"]["median"] >= 0 and 0 <= d["rotation"]["median"] <= 1
-    assert doc["results"]["hybrid"]["planner_overrides"]["iterations"] == 5 and doc["results"]["hybrid"]["planner"]["lr"] == 0.01
+    assert doc["results"]["hybrid"]["planner_overrides"]["svgd_iterations"] == 3 and doc["results"]["hybrid"]["planner"]["energy_weight"] == 1.0
     assert doc["results"]["antipodal"]["planner_overrides"] is None and doc["results"]["antipodal"]["planner"]["surface_points"] == 60
     md = (out / "comparison.md").read_text()
     for m in METHODS:

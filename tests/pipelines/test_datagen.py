@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import socket
 import subprocess
@@ -10,6 +11,7 @@ import sys
 import h5py
 import numpy as np
 import pytest
+import torch
 
 from shapegrasp.pipelines.datagen import DatagenConfig, generate
 from shapegrasp.pipelines.dataset import load_views
@@ -18,7 +20,7 @@ from shapegrasp.pipelines.dataset import load_views
 CFG = DatagenConfig(
     yaws=(0.0, 90.0),
     elevations=(35.0,),
-    grasps_per_view=3,
+    grasps_per_view=6,
     planner_config={"svgd_iterations": 5, "sgd_iterations": 8, "init": {"per_preshape": 8, "top_down": 2}},
 )
 OBJECTS = ["cube"]
@@ -35,6 +37,11 @@ def test_generate_writes_complete_views_and_resumes(tmp_path):
         assert g.attrs["complete"] and g["cloud"].shape[1] == 3 and g["object_points"].shape[0] > 0
         assert g["grasps/pose"].shape == (g.attrs["n_grasps"], 7)
         assert g["labels/success"].shape == (g.attrs["n_grasps"],)
+        # every source proposed its share: AS-ICP 2, SGD-ICP 1, antipodal 1, perturbations fill the rest
+        assert json.loads(g.attrs["sources"]) == ["as-icp", "sgd-icp", "antipodal", "perturb"]
+        src = g["grasps/source"][()]
+        assert g.attrs["n_grasps"] == 6 and list(np.bincount(src, minlength=4)[:3]) == [2, 1, 1]
+        assert np.isnan(g["grasps/score"][()][src == 3]).all() and not np.isnan(g["grasps/score"][()][src < 3]).any()
         first = g["grasps/pose"][()].copy()
     # a kill while a view was being written leaves a group without the complete mark
     with h5py.File(out, "a") as f:
@@ -48,7 +55,8 @@ def test_generate_writes_complete_views_and_resumes(tmp_path):
     s3 = generate(CFG, OBJECTS, out, workers=1, progress=False)
     assert s3["new_views"] == 0 and s3["views"] == 2
     views, meta = load_views(out)
-    assert len(views) == 2 and meta["config"]["grasps_per_view"] == 3
+    assert len(views) == 2 and meta["config"]["grasps_per_view"] == 6
+    assert all(v.sources[v.source[-1]] == "perturb" for v in views)
 
 
 def test_resuming_with_other_settings_is_refused(tmp_path):
@@ -114,3 +122,30 @@ def test_a_small_job_through_a_real_local_ray_head(tmp_path):
     finally:
         subprocess.run([ray_bin, "stop", "--force"], capture_output=True, timeout=120, env=env)
         shutil.rmtree(env_tmp, ignore_errors=True)
+
+
+def test_perturbations_stay_within_their_bounds():
+    from shapegrasp.geometry import quaternion as Q
+    from shapegrasp.pipelines.datagen import perturb_poses
+
+    rng = np.random.default_rng(0)
+    q = Q.random_unit(200, generator=torch.Generator().manual_seed(0), dtype=torch.float64).numpy()
+    poses = np.c_[rng.normal(size=(200, 3)) * 0.1, q]
+    tcp = np.tile([0.0, 0.0, 0.1034], (200, 1))
+    out = perturb_poses(poses, tcp, 0.015, np.radians(15.0), rng)
+
+    def tcp_world(p):
+        return p[:, :3] + Q.rotate(torch.as_tensor(p[:, 3:]), torch.as_tensor(tcp)).numpy()
+
+    local = Q.rotate(Q.conjugate(torch.as_tensor(q)), torch.as_tensor(tcp_world(out) - tcp_world(poses))).numpy()
+    assert np.abs(local).max() <= 0.015 + 1e-9 and np.abs(local).max() > 0.012
+    ang = np.degrees(Q.geodesic_angle(torch.as_tensor(q), torch.as_tensor(out[:, 3:])).numpy())
+    assert ang.max() <= 15.0 + 1e-6 and ang.max() > 12.0
+
+
+def test_unknown_sources_are_refused(tmp_path):
+    from shapegrasp.errors import ConfigError
+
+    bad = DatagenConfig(**{**CFG.__dict__, "sources": (("as-icp", 0.5), ("magic", 0.5))})
+    with pytest.raises(ConfigError, match="unknown grasp source 'magic'"):
+        generate(bad, OBJECTS, tmp_path / "d.h5", workers=1, progress=False)

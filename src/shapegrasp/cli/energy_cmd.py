@@ -13,13 +13,20 @@ from shapegrasp.errors import ConfigError
 def register(sub: argparse._SubParsersAction) -> None:
     d = sub.add_parser(
         "datagen",
-        help="render views, plan AS-ICP grasps and label them in the harness (HDF5, resumable)",
+        help="render views, propose grasps (planners, perturbations) and label them in the harness (HDF5, resumable)",
         description="Training data for the energy model (§5.3.1). A killed run resumes where it stopped.",
     )
     d.add_argument("--gripper", default="franka")
     d.add_argument("--objects", default="train", help="split name (train|val|test) or comma-separated object names")
     d.add_argument("--out", required=True, help="HDF5 file (created or resumed)")
     d.add_argument("--grasps-per-view", type=int, default=30)
+    d.add_argument(
+        "--sources",
+        default="as-icp:0.35,sgd-icp:0.15,antipodal:0.15,perturb:0.35",
+        help="where the grasps come from, NAME:SHARE,...: planner methods and 'perturb' (perturbed successful grasps)",
+    )
+    d.add_argument("--no-rescale", action="store_true", help="keep objects at their size (default: scaled to fit the gripper)")
+    d.add_argument("--yaws", type=float, nargs="+", default=[0.0, 90.0, 180.0, 270.0], help="object orientations, degrees")
     d.add_argument("--max-objects", type=int, help="only the first N objects of the list")
     d.add_argument("--elevations", type=float, nargs="+", default=[20.0, 50.0], help="camera elevations, degrees")
     d.add_argument("--seed", type=int, default=0)
@@ -32,7 +39,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--data", required=True, nargs="+", help="datagen HDF5 file(s)")
     t.add_argument("--out", required=True, help="output model folder")
     t.add_argument("--scheme", default="group", choices=["raw", "balanced", "localized", "group"], help="data processing (§5.4.1)")
-    t.add_argument("--variant", default="pose", choices=["pose", "posed"], help="pose into the MLP (fast) or posed gripper cloud (thesis)")
+    t.add_argument(
+        "--variant",
+        default="pose",
+        choices=["pose", "posed", "local"],
+        help="pose into the MLP (fast), posed gripper cloud (thesis), or pose plus the object points between the fingers",
+    )
+    t.add_argument("--object-points", type=int, default=256, help="object points the object encoder sees")
+    t.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    t.add_argument("--eval-data", nargs="+", help="datagen file(s) of held-out objects: report how the model ranks their grasps")
     t.add_argument("--epochs", type=int, default=25)
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--lr", type=float, default=1e-3)
@@ -68,13 +83,34 @@ def cmd_datagen(args: argparse.Namespace) -> int:
     objects = resolve_objects(args.objects)
     if args.max_objects:
         objects = objects[: args.max_objects]
-    cfg = DatagenConfig(gripper=args.gripper, elevations=tuple(args.elevations), grasps_per_view=args.grasps_per_view, seed=args.seed)
+    cfg = DatagenConfig(
+        gripper=args.gripper,
+        yaws=tuple(args.yaws),
+        elevations=tuple(args.elevations),
+        grasps_per_view=args.grasps_per_view,
+        sources=_parse_sources(args.sources),
+        seed=args.seed,
+        rescale=not args.no_rescale,
+    )
     summary = generate(cfg, objects, args.out, workers=args.workers, ray_address=args.ray, limit=args.limit)
     print(
         f"{args.out}: {summary['views']} views of {summary['objects']} objects, {summary['grasps']} labelled grasps "
         f"({summary['successes']} successful); {summary['new_views']} new views in {summary['seconds']:.0f} s"
     )
     return 0
+
+
+def _parse_sources(text: str) -> tuple[tuple[str, float], ...]:
+    out = []
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        name, sep, share = item.partition(":")
+        try:
+            out.append((name.strip(), float(share) if sep else 1.0))
+        except ValueError:
+            raise ConfigError(f"--sources: {item!r} is not NAME:SHARE") from None
+    if not out:
+        raise ConfigError("--sources names no source")
+    return tuple(out)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -104,7 +140,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         lr=args.lr,
         seed=args.seed,
         pairs=PairConfig(scheme=args.scheme, positives_per_group=args.positives_per_group, hard_negatives=args.hard_negatives),
-        model=EnergyModelConfig(variant=args.variant),
+        threads=args.threads,
+        model=EnergyModelConfig(variant=args.variant, object_points=args.object_points),
     )
     n_grasps = sum(len(v.success) for v in views)
     n_pos = sum(int(v.success.sum()) for v in views)
@@ -116,12 +153,21 @@ def cmd_train(args: argparse.Namespace) -> int:
         "objects": len({v.object for v in views}),
         "scheme": args.scheme,
     }
+    eval_views = []
+    for path in args.eval_data or []:
+        eval_views += load_views(path)[0]
     model, history = train(views, gripper, cfg, args.out, device=resolve_device(args.device), data_summary=summary)
     last = history[-1]
     print(
         f"trained {args.variant} model on {len(views)} views ({n_pos} of {n_grasps} grasps successful), scheme {args.scheme}: "
         f"final train loss {last['train_loss']:.3f}, validation loss {last['val_loss']:.3f}, energy gap {last['val_gap']:.3f}"
     )
+    if eval_views:
+        from shapegrasp.pipelines.train import record_evaluation
+
+        rep = record_evaluation(model, eval_views, gripper, args.out, [str(p) for p in args.eval_data])
+        top = ", ".join(f"{k}: {v:.3f}" for k, v in rep["top1"].items())
+        print(f"held-out ranking ({rep['views']} views): AUC {rep['auc']:.3f}; top-1 of AS-ICP's proposals by score - w*E, w = {top}")
     print(f"wrote {args.out}/model.safetensors, config.json, log.csv, training.png")
     return 0
 

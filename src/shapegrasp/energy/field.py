@@ -1,7 +1,8 @@
 """The learned energy as a field over grasp poses: what a planner evaluates and differentiates.
 
 The object cloud is encoded once per plan and every preshape's gripper cloud once (the ``pose``
-variant), so an evaluation costs one small MLP pass and its backward. The ``posed`` variant
+and ``local`` variants), so an evaluation costs one small MLP pass and its backward, plus, for
+``local``, one pass of the small encoder over each query's neighbourhood. The ``posed`` variant
 re-encodes the posed gripper cloud of every query at every call.
 """
 
@@ -15,7 +16,7 @@ import torch
 from torch import Tensor
 
 from shapegrasp.energy.checkpoint import load_checkpoint, pretrained_path
-from shapegrasp.energy.model import EnergyModel, pose_features
+from shapegrasp.energy.model import EnergyModel, local_inputs, pose_features
 from shapegrasp.errors import CheckpointError
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.grippers.clouds import gripper_clouds
@@ -66,10 +67,12 @@ class EnergyField:
         R = object_points.detach().cpu().numpy()
         pick = rng.choice(len(R), cfg.object_points, replace=len(R) < cfg.object_points)
         obj = torch.as_tensor(R[pick], dtype=dt, device=dev) - self.com
+        self.points = object_points.detach().to(dt)  # the whole cloud: the local variant's neighbourhoods
+        self.support_z = self.points[:, 2].min()
         self.grip = torch.as_tensor(gripper_clouds(gripper, cfg.gripper_points), dtype=dt, device=dev)  # (P, M, 3)
         with torch.no_grad():
             self.f_obj = model.encode_object(obj[None])  # (1, F)
-            self.f_grip = model.encode_gripper(self.grip) if cfg.variant == "pose" else None  # (P, F)
+            self.f_grip = model.encode_gripper(self.grip) if cfg.variant in ("pose", "local") else None  # (P, F)
 
     def energy(self, theta: Tensor, preshape: Tensor) -> Tensor:
         """``E (J,)`` of TCP-frame poses ``theta (J, 7)`` with preshapes ``preshape (J,)``."""
@@ -78,6 +81,9 @@ class EnergyField:
         tcp_rel = th[:, :3] - self.com
         q = th[:, 3:]
         f_obj = self.f_obj.expand(len(th), -1)
+        if cfg.variant == "local":
+            local, ctx = local_inputs(self.points, th[:, :3], Q.to_rotmat(q), self.com, self.support_z, cfg.local_points, cfg.length_scale)
+            return self.model.energy_local(f_obj, self.f_grip[preshape], local, ctx)
         if cfg.variant == "pose":
             return self.model.energy_from_features(f_obj, self.f_grip[preshape], pose_features(tcp_rel, q, cfg.length_scale))
         posed = Q.rotate(q[:, None, :], self.grip[preshape]) + tcp_rel[:, None, :]

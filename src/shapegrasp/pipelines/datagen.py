@@ -1,8 +1,12 @@
-"""Training data for the energy model (thesis §5.3.1): partial views, AS-ICP grasps, labels.
+"""Training data for the energy model (thesis §5.3.1): partial views, proposed grasps, labels.
 
 For each object: the object settles at 4 yaw orientations × 2 camera elevations; each of these 8
-views is rendered by ray casting, planned with AS-ICP (all collision-free particles, not only the
-best), and up to ``grasps_per_view`` of the grasps are executed in the harness and labelled.
+views is rendered by ray casting, and ``grasps_per_view`` grasps are proposed, executed in the
+harness and labelled. The proposals come from several sources in fixed shares (``sources``): the
+planners (AS-ICP, SGD-ICP, the antipodal baseline; all their collision-free candidates, not only
+the best) and ``perturb``, random perturbations of the view's successful grasps (or, where none
+held, of its best-ranked ones), so that positives and hard negatives both come from the places a
+planner actually visits.
 
 The HDF5 file (layout in docs/DATASET.md) has one group per object and view. Work is done per
 view by worker processes (or Ray tasks with ``ray_address``); only the main process writes, one
@@ -41,9 +45,12 @@ class DatagenConfig:
     yaws: tuple[float, ...] = (0.0, 90.0, 180.0, 270.0)  # deg, object orientations (§5.3.1)
     elevations: tuple[float, ...] = (20.0, 50.0)  # deg, two camera elevations (§5.3.1)
     grasps_per_view: int = 30  # grasps executed and labelled per view
-    top_fraction: float = 0.5  # of those, this share are the planner's best; the rest a random draw of the others
-    method: str = "as-icp"  # planner that proposes the grasps (§5.3.1: AS-ICP)
-    planner_config: dict = field(default_factory=dict)  # overrides of the planner's config
+    top_fraction: float = 0.5  # of a planner's share, this part are its best; the rest a random draw of the others
+    # (source, share of grasps_per_view): planner names or "perturb" (§5.3.1 used AS-ICP alone)
+    sources: tuple[tuple[str, float], ...] = (("as-icp", 0.35), ("sgd-icp", 0.15), ("antipodal", 0.15), ("perturb", 0.35))
+    planner_config: dict = field(default_factory=dict)  # overrides of every planner's config (keys a planner lacks are left out)
+    perturb_translation: float = 0.015  # m: perturbed TCPs move up to this far along each axis of the grasp frame
+    perturb_rotation: float = 15.0  # deg: and turn about a random axis through the TCP by up to this much
     seed: int = 0
     rescale: bool = True  # scale objects to fit the gripper, as the harness does
     fit_fraction: float = 0.8
@@ -52,7 +59,36 @@ class DatagenConfig:
         d = asdict(self)
         d["yaws"] = [float(v) for v in self.yaws]
         d["elevations"] = [float(v) for v in self.elevations]
+        d["sources"] = [[str(k), float(v)] for k, v in self.sources]
         return json.loads(json.dumps(d))
+
+    def budget(self) -> list[tuple[str, int]]:
+        """Grasps per view of each source: the shares of ``grasps_per_view``, rounded so they add up."""
+        total = sum(v for _, v in self.sources)
+        out, used = [], 0
+        for i, (name, share) in enumerate(self.sources):
+            n = self.grasps_per_view - used if i == len(self.sources) - 1 else int(round(self.grasps_per_view * share / total))
+            n = max(min(n, self.grasps_per_view - used), 0)
+            out.append((name, n))
+            used += n
+        return out
+
+    def validate(self) -> None:
+        from shapegrasp.planners.registry import REGISTRY
+
+        known = set(REGISTRY.names()) | {PERTURB}
+        for name, share in self.sources:
+            if name not in known:
+                raise ConfigError(f"unknown grasp source {name!r}; known: {', '.join(sorted(known))}")
+            if not share >= 0:
+                raise ConfigError(f"the share of {name} must be >= 0, got {share}")
+        if not self.sources or sum(v for _, v in self.sources) <= 0:
+            raise ConfigError("no grasp source has a positive share")
+        if self.grasps_per_view < 1:
+            raise ConfigError(f"grasps per view must be >= 1, got {self.grasps_per_view}")
+
+
+PERTURB = "perturb"  # the source name of perturbed successful grasps
 
 
 @dataclass(frozen=True)
@@ -131,7 +167,6 @@ def run_view(cfg: DatagenConfig, task: ViewTask) -> dict[str, Any]:
     seed = int(rng.integers(1 << 31))
     try:
         inp = prepare(view.points, table="z0", viewpoint=view.camera_position, seed=seed)
-        res = plan(inp, gripper, method=cfg.method, config={**cfg.planner_config, "max_grasps": 0}, seed=seed, check_fit=False)
     except ShapegraspError as e:
         out["attrs"]["error"] = str(e)
         out.update(_empty_grasps())
@@ -145,37 +180,115 @@ def run_view(cfg: DatagenConfig, task: ViewTask) -> dict[str, Any]:
     out["object_points"] = tf.transform_points(T, torch.as_tensor(inp.object_points)).numpy().astype(np.float32)
     out["scene_points"] = tf.transform_points(T, torch.as_tensor(inp.scene_points)).numpy().astype(np.float32)
     out["com"] = (tf.transform_points(T, torch.as_tensor(inp.com)[None]).numpy()[0]).astype(np.float32)
-    grasps = res.grasps
-    # all collision-free particles are candidates (ranked best first): the best share of the
-    # budget, and a seeded random draw of the others, so that both good and poor grasps are labelled
-    if len(grasps) > cfg.grasps_per_view:
-        n_top = int(round(cfg.top_fraction * cfg.grasps_per_view))
-        rest = np.arange(n_top, len(grasps))
-        keep = np.r_[np.arange(n_top), np.sort(rng.choice(rest, cfg.grasps_per_view - n_top, replace=False))]
-        grasps = [grasps[i] for i in keep]
-    out["attrs"].update(plan_seconds=float(res.timing.get("total", 0.0)), candidates=len(res.grasps))
-    rows = []
-    for g in grasps:
-        tr = run_trial(scene, np.asarray(g.pose), dict(g.joints), task.yaw)
-        rows.append((g, tr))
+    names = [name for name, _ in cfg.sources]
+    rows: list[tuple[np.ndarray, int, dict, tuple, int, Any]] = []  # pose, preshape, joints, metrics, source, trial
+    plan_seconds, candidates, errors = {}, {}, {}
+    best_proposals = []  # the planners' top-ranked grasps, perturbed where nothing held
+    for si, (name, n) in enumerate(cfg.budget()):
+        if name == PERTURB or n == 0:
+            continue
+        try:
+            res = plan(inp, gripper, method=name, config=_config_for(name, cfg.planner_config), seed=seed, check_fit=False)
+        except ShapegraspError as e:
+            errors[name] = str(e)
+            continue
+        grasps = res.grasps
+        plan_seconds[name] = float(res.timing.get("total", 0.0))
+        candidates[name] = len(grasps)
+        # every collision-free candidate is a proposal (ranked best first): the best share of the
+        # source's budget, and a seeded random draw of the others, so that good and poor grasps are labelled
+        if len(grasps) > n:
+            n_top = int(round(cfg.top_fraction * n))
+            rest = np.arange(n_top, len(grasps))
+            keep = np.r_[np.arange(n_top), np.sort(rng.choice(rest, n - n_top, replace=False))]
+            grasps = [grasps[i] for i in keep]
+        best_proposals.extend(grasps[:2])
+        for g in grasps:
+            tr = run_trial(scene, np.asarray(g.pose), dict(g.joints), task.yaw)
+            rows.append(
+                (np.asarray(g.pose), g.preshape_index, dict(g.joints), (g.matching_error, g.clearance, g.com_distance, g.score), si, tr)
+            )
+    # perturbations fill the view's budget where a planner had fewer candidates than its share
+    n_perturb = cfg.grasps_per_view - len(rows) if PERTURB in names else 0
+    if n_perturb and (rows or best_proposals):
+        held = [r for r in rows if r[5].success]
+        base = held if held else [(np.asarray(g.pose), g.preshape_index, dict(g.joints), None, -1, None) for g in best_proposals]
+        picks = rng.integers(len(base), size=n_perturb)
+        poses = perturb_poses(
+            np.stack([base[i][0] for i in picks]),
+            np.stack([gripper.preshapes[base[i][1]].tcp for i in picks]),
+            cfg.perturb_translation,
+            np.radians(cfg.perturb_rotation),
+            rng,
+        )
+        si = names.index(PERTURB)
+        for pose, i in zip(poses, picks):
+            _, pre, joints, _, _, _ = base[i]
+            tr = run_trial(scene, pose, dict(joints), task.yaw)
+            rows.append((pose, pre, joints, (np.nan, np.nan, np.nan, np.nan), si, tr))
+    out["attrs"].update(
+        sources=names, plan_seconds=float(sum(plan_seconds.values())), plan_seconds_by_source=plan_seconds, candidates=candidates
+    )
+    if errors:
+        out["attrs"]["source_errors"] = errors
+        if not rows:
+            out["attrs"]["error"] = "; ".join(f"{k}: {v}" for k, v in errors.items())
+    if not rows:
+        out.update({k: v for k, v in _empty_grasps().items() if k in ("grasps", "labels")})
+        out["attrs"]["seconds"] = time.perf_counter() - t0
+        return out
+    metric = np.array([r[3] for r in rows], dtype=np.float32).reshape(-1, 4)
     out["grasps"] = {
-        "pose": np.array([g.pose for g, _ in rows], dtype=np.float32).reshape(-1, 7),
-        "preshape": np.array([g.preshape_index for g, _ in rows], dtype=np.int32),
-        "matching_error": np.array([g.matching_error for g, _ in rows], dtype=np.float32),
-        "clearance": np.array([g.clearance for g, _ in rows], dtype=np.float32),
-        "com_distance": np.array([g.com_distance for g, _ in rows], dtype=np.float32),
-        "score": np.array([g.score for g, _ in rows], dtype=np.float32),
+        "pose": np.array([r[0] for r in rows], dtype=np.float32).reshape(-1, 7),
+        "preshape": np.array([r[1] for r in rows], dtype=np.int32),
+        "matching_error": metric[:, 0],
+        "clearance": metric[:, 1],
+        "com_distance": metric[:, 2],
+        "score": metric[:, 3],
+        "source": np.array([r[4] for r in rows], dtype=np.int8),
     }
+    trials = [r[5] for r in rows]
     out["labels"] = {
-        "success": np.array([tr.success for _, tr in rows], dtype=bool),
-        "lifted": np.array([tr.lifted for _, tr in rows], dtype=bool),
-        "held": np.array([tr.held for _, tr in rows], dtype=bool),
-        "survived_shake": np.array([tr.survived_shake for _, tr in rows], dtype=bool),
-        "failure": [tr.failure or "" for _, tr in rows],
-        "sim_seconds": np.array([tr.wall_time for _, tr in rows], dtype=np.float32),
+        "success": np.array([tr.success for tr in trials], dtype=bool),
+        "lifted": np.array([tr.lifted for tr in trials], dtype=bool),
+        "held": np.array([tr.held for tr in trials], dtype=bool),
+        "survived_shake": np.array([tr.survived_shake for tr in trials], dtype=bool),
+        "failure": [tr.failure or "" for tr in trials],
+        "sim_seconds": np.array([tr.wall_time for tr in trials], dtype=np.float32),
     }
     out["attrs"]["seconds"] = time.perf_counter() - t0
     return out
+
+
+def _config_for(method: str, overrides: dict) -> dict:
+    """The shared planner overrides that ``method``'s config has, and every candidate kept."""
+    import dataclasses
+
+    from shapegrasp.planners.registry import REGISTRY
+
+    fields = {f.name for f in dataclasses.fields(REGISTRY.get(method).config_class)}
+    return {**{k: v for k, v in overrides.items() if k in fields}, "max_grasps": 0}
+
+
+def perturb_poses(poses: np.ndarray, tcp_local: np.ndarray, translation: float, rotation: float, rng: np.random.Generator) -> np.ndarray:
+    """Flange poses ``(K, 7)`` perturbed about their TCPs (``tcp_local (K, 3)``, flange frame):
+    the TCP moves uniformly within ±``translation`` along each axis of the grasp frame and the
+    hand turns about a uniformly random axis through the TCP by an angle uniform in [0, ``rotation``] rad."""
+    import torch
+
+    from shapegrasp.geometry import quaternion as Q
+
+    K = len(poses)
+    t = torch.as_tensor(poses[:, :3], dtype=torch.float64)
+    q = torch.as_tensor(poses[:, 3:], dtype=torch.float64)
+    c = torch.as_tensor(tcp_local, dtype=torch.float64)
+    tcp = t + Q.rotate(q, c)
+    axis = torch.as_tensor(rng.normal(size=(K, 3)), dtype=torch.float64)
+    axis = axis / axis.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    dq = Q.from_axis_angle(axis, torch.as_tensor(rng.uniform(0.0, rotation, K), dtype=torch.float64))
+    q2 = Q.normalize(Q.multiply(q, dq))  # a turn in the grasp's own frame
+    tcp2 = tcp + Q.rotate(q, torch.as_tensor(rng.uniform(-translation, translation, (K, 3)), dtype=torch.float64))
+    return torch.cat([tcp2 - Q.rotate(q2, c), q2], dim=-1).numpy()
 
 
 def _empty_grasps() -> dict[str, Any]:
@@ -187,7 +300,7 @@ def _empty_grasps() -> dict[str, Any]:
             k: np.zeros((0, 7) if k == "pose" else (0,), np.float32)
             for k in ("pose", "matching_error", "clearance", "com_distance", "score")
         }
-        | {"preshape": np.zeros(0, np.int32)},
+        | {"preshape": np.zeros(0, np.int32), "source": np.zeros(0, np.int8)},
         "labels": {k: np.zeros(0, bool) for k in ("success", "lifted", "held", "survived_shake")}
         | {"failure": [], "sim_seconds": np.zeros(0, np.float32)},
     }
@@ -271,6 +384,7 @@ def generate(
     limit: int | None = None,
 ) -> dict[str, Any]:
     """Generate (or resume) a dataset; returns a summary. ``limit`` stops after that many new views."""
+    cfg.validate()
     path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     f = _open(path, cfg)
@@ -280,13 +394,14 @@ def generate(
         tasks = [t for t in view_tasks(cfg, objects) if (_group_name(t.object), t.key) not in done]
         if limit is not None:
             tasks = tasks[:limit]
-        n_new = 0
+        n_new = n_labelled = 0
         bar = tqdm(total=len(tasks), desc="views", unit="view", disable=not progress)
         for task, result in _execute(cfg, tasks, workers, ray_address):
             _write(f, task, result)
             n_new += 1
+            n_labelled += len(result["grasps"]["preshape"])
             bar.update(1)
-            bar.set_postfix(object=task.object)
+            bar.set_postfix(object=task.object, grasps=n_labelled, grasps_per_s=f"{n_labelled / (time.perf_counter() - t0):.1f}")
         bar.close()
         summary = _summary(f)
     finally:

@@ -48,6 +48,13 @@ class View:
     preshape: np.ndarray  # (G,) preshape index
     success: np.ndarray  # (G,) bool
     attrs: dict = field(default_factory=dict)
+    source: np.ndarray | None = None  # (G,) index into ``sources`` of the grasp's proposer (None: AS-ICP only, older files)
+    score: np.ndarray | None = None  # (G,) the proposing planner's score (nan for perturbations)
+
+    @property
+    def sources(self) -> list[str]:
+        s = self.attrs.get("sources")
+        return json.loads(s) if isinstance(s, str) else list(s or ["as-icp"])
 
 
 def load_views(path: str | Path, objects: set[str] | None = None) -> tuple[list[View], dict]:
@@ -80,6 +87,8 @@ def load_views(path: str | Path, objects: set[str] | None = None) -> tuple[list[
                         preshape=g["grasps/preshape"][()].astype(np.int64),
                         success=g["labels/success"][()].astype(bool),
                         attrs={k: (v.item() if hasattr(v, "item") else v) for k, v in g.attrs.items()},
+                        source=g["grasps/source"][()].astype(np.int64) if "grasps/source" in g else None,
+                        score=g["grasps/score"][()].astype(np.float64) if "grasps/score" in g else None,
                     )
                 )
     return views, meta

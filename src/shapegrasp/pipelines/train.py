@@ -19,14 +19,14 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from shapegrasp.energy.checkpoint import save_checkpoint
-from shapegrasp.energy.model import EnergyModel, EnergyModelConfig, pose_features
+from shapegrasp.energy.model import EnergyModel, EnergyModelConfig, local_inputs, pose_features
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.grippers import Gripper
 from shapegrasp.grippers.clouds import gripper_clouds
 from shapegrasp.jsonsafe import jsonable
 from shapegrasp.pipelines.dataset import PairConfig, Pairs, View, flange_to_tcp, make_pairs, sample_cloud
 
-__all__ = ["TrainConfig", "train", "pair_energies"]
+__all__ = ["TrainConfig", "train", "pair_energies", "view_energies", "ranking_report", "record_evaluation"]
 
 
 @dataclass(frozen=True)
@@ -50,6 +50,24 @@ def _batch_inputs(views: list[View], view_idx: np.ndarray, n_obj: int, rng: np.r
     return clouds, coms
 
 
+class LocalClouds:
+    """Every view's whole object cloud relative to its CoM, padded with far-away points, and the
+    height of its lowest point: what the local variant draws each grasp's neighbourhood from."""
+
+    FAR = 1e3  # m: padding that is never among a TCP's nearest points
+
+    def __init__(self, views: list[View], device: torch.device):
+        n = max((len(v.object_points) for v in views), default=1)
+        pts = np.full((len(views), n, 3), self.FAR, dtype=np.float32)
+        support = np.zeros(len(views), dtype=np.float32)
+        for i, v in enumerate(views):
+            rel = v.object_points - v.com
+            pts[i, : len(rel)] = rel
+            support[i] = rel[:, 2].min() if len(rel) else 0.0
+        self.points = torch.as_tensor(pts, device=device)
+        self.support = torch.as_tensor(support, device=device)
+
+
 def pair_energies(
     model: EnergyModel,
     views: list[View],
@@ -59,8 +77,9 @@ def pair_energies(
     tcps: np.ndarray,
     rng: np.random.Generator,
     device: torch.device,
+    local: LocalClouds | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(E⁺, E⁻)`` of the pairs ``sel``."""
+    """``(E⁺, E⁻)`` of the pairs ``sel`` (``local``: the views' :class:`LocalClouds`, for the local variant)."""
     cfg = model.config
     same = bool(np.all(pairs.view[sel] == pairs.neg_view[sel]))
     pv = pairs.view[sel]
@@ -82,7 +101,23 @@ def pair_energies(
 
     qp, tp, prp = side(pairs.pos_pose[sel], pairs.pos_preshape[sel], coms)
     qn, tn, prn = side(pairs.neg_pose[sel], pairs.neg_preshape[sel], coms_n)
-    if cfg.variant == "pose":
+    if cfg.variant == "local":
+        if local is None:
+            local = LocalClouds(views, device)
+        vi = torch.as_tensor(np.concatenate([pv, pairs.neg_view[sel]]), device=device)
+        t = torch.cat([tp, tn])
+        loc, ctx = local_inputs(
+            local.points[vi],
+            t,
+            Q.to_rotmat(torch.cat([qp, qn])),
+            torch.zeros_like(t),
+            local.support[vi],
+            cfg.local_points,
+            cfg.length_scale,
+        )
+        f_grip = model.encode_gripper(grip)
+        e = model.energy_local(torch.cat([f_obj_p, f_obj_n]), torch.cat([f_grip[prp], f_grip[prn]]), loc, ctx)
+    elif cfg.variant == "pose":
         f_grip = model.encode_gripper(grip)  # (P, F): every preshape once per batch
         feats_p = pose_features(tp, qp, cfg.length_scale)
         feats_n = pose_features(tn, qn, cfg.length_scale)
@@ -125,6 +160,8 @@ def train(
     tcps = np.stack([p.tcp for p in gripper.preshapes])
     grip = torch.as_tensor(gripper_clouds(gripper, cfg.model.gripper_points), dtype=torch.float32, device=device)
     rng = np.random.default_rng(cfg.seed)
+    local_train = LocalClouds(train_views, device) if cfg.model.variant == "local" else None
+    local_val = LocalClouds(val_views, device) if cfg.model.variant == "local" and val_views else None
     val_pairs = (
         make_pairs(val_views, tcps, cfg.pairs, seed=10_000 + cfg.seed) if val_views and any(v.success.any() for v in val_views) else None
     )
@@ -144,7 +181,7 @@ def train(
             sel = order[s : s + cfg.batch_size]
             if len(sel) < 2:
                 continue  # batch norm needs more than one example
-            e_pos, e_neg = pair_energies(model, train_views, pairs, sel, grip, tcps, rng, device)
+            e_pos, e_neg = pair_energies(model, train_views, pairs, sel, grip, tcps, rng, device, local_train)
             loss = F.softplus(e_pos - e_neg).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -153,7 +190,7 @@ def train(
             gap += float((e_neg - e_pos).detach().sum())
             n += len(sel)
         rec = {"epoch": epoch, "train_loss": tot / max(n, 1), "train_gap": gap / max(n, 1), "pairs": len(pairs)}
-        rec.update(_validate(model, val_views, val_pairs, grip, tcps, cfg, device))
+        rec.update(_validate(model, val_views, val_pairs, grip, tcps, cfg, device, local_val))
         rec["seconds"] = time.perf_counter() - t0
         history.append(rec)
         with open(log_path, "a", newline="") as f:
@@ -177,7 +214,7 @@ def train(
 
 
 @torch.no_grad()
-def _validate(model, views, pairs, grip, tcps, cfg: TrainConfig, device) -> dict:
+def _validate(model, views, pairs, grip, tcps, cfg: TrainConfig, device, local=None) -> dict:
     if pairs is None or len(pairs) == 0:
         return {"val_loss": float("nan"), "val_gap": float("nan")}
     model.eval()
@@ -185,8 +222,74 @@ def _validate(model, views, pairs, grip, tcps, cfg: TrainConfig, device) -> dict
     tot, gap, n = 0.0, 0.0, 0
     for s in range(0, len(pairs), 256):
         sel = np.arange(s, min(s + 256, len(pairs)))
-        e_pos, e_neg = pair_energies(model, views, pairs, sel, grip, tcps, rng, device)
+        e_pos, e_neg = pair_energies(model, views, pairs, sel, grip, tcps, rng, device, local)
         tot += float(F.softplus(e_pos - e_neg).sum())
         gap += float((e_neg - e_pos).sum())
         n += len(sel)
     return {"val_loss": tot / n, "val_gap": gap / n}
+
+
+@torch.no_grad()
+def view_energies(model: EnergyModel, view: View, gripper: Gripper, seed: int = 0) -> np.ndarray:
+    """The model's energy of every labelled grasp of a view, as a planner would evaluate it."""
+    from shapegrasp.energy.field import EnergyField
+
+    model.eval()
+    dt = next(model.parameters()).dtype
+    dev = next(model.parameters()).device
+    tcps = np.stack([p.tcp for p in gripper.preshapes])
+    ef = EnergyField(
+        model, torch.as_tensor(view.object_points, dtype=dt, device=dev), torch.as_tensor(view.com, dtype=dt, device=dev), gripper, seed
+    )
+    theta = np.concatenate([flange_to_tcp(view.poses, tcps[view.preshape]), view.poses[:, 3:]], axis=1)
+    return ef.energy(torch.as_tensor(theta, dtype=dt, device=dev), torch.as_tensor(view.preshape, device=dev)).double().cpu().numpy()
+
+
+def ranking_report(model: EnergyModel, views: list[View], gripper: Gripper, planner: str = "as-icp", weights=(0.0, 0.5, 1.0, 2.0)) -> dict:
+    """How well the energy ranks held-out labelled grasps.
+
+    * ``auc`` — per view with both outcomes, the share of (held, failed) pairs the energy orders
+      right (a failed grasp has the higher energy), averaged over views;
+    * ``top1`` — per view, the grasp ``planner`` proposed that scores best by
+      ``planner score − w · E`` among those it proposed (its best-ranked ones and a random draw of
+      the rest), for each ``w`` in ``weights``: ``w = 0`` is the planner's own top-1 (ties to its
+      rank), larger ``w`` trusts the energy more; ``energy_only`` ranks by the energy alone.
+    """
+    aucs, picks = [], {f"{w:g}": [] for w in weights}
+    picks["energy_only"] = []
+    for v in views:
+        if len(v.success) == 0:
+            continue
+        e = view_energies(model, v, gripper)
+        pos, neg = e[v.success], e[~v.success]
+        if len(pos) and len(neg):
+            aucs.append(float((pos[:, None] < neg[None, :]).mean() + 0.5 * (pos[:, None] == neg[None, :]).mean()))
+        if v.source is None or planner not in v.sources:
+            continue
+        rows = np.nonzero(v.source == v.sources.index(planner))[0]
+        if len(rows) == 0:
+            continue
+        score = v.score[rows]
+        for w in weights:
+            combined = score - w * e[rows]
+            picks[f"{w:g}"].append(bool(v.success[rows[int(np.argmax(combined))]]))  # argmax: first of ties, the planner's rank order
+        picks["energy_only"].append(bool(v.success[rows[int(np.argmin(e[rows]))]]))
+    return {
+        "views": len(views),
+        "auc": float(np.mean(aucs)) if aucs else float("nan"),
+        "auc_views": len(aucs),
+        "top1": {k: (float(np.mean(x)) if x else float("nan")) for k, x in picks.items()},
+        "top1_views": len(picks["energy_only"]),
+    }
+
+
+def record_evaluation(model: EnergyModel, views: list[View], gripper: Gripper, folder: str | Path, files: list[str]) -> dict:
+    """:func:`ranking_report` on held-out views, added to the checkpoint's ``config.json`` (``evaluation``)."""
+    import json
+
+    rep = {"files": files, **ranking_report(model, views, gripper)}
+    path = Path(folder) / "config.json"
+    cfg = json.loads(path.read_text())
+    cfg["evaluation"] = rep
+    path.write_text(json.dumps(cfg, indent=2))
+    return rep

@@ -86,7 +86,23 @@ def svgd_direction(
     return phi_t, phi_q
 
 
-def svgd_update(pb: Problem, theta: Tensor, grad: Tensor, gamma: float, cfg: ASICPConfig, q0: Tensor) -> Tensor:
+def svgd_update(
+    pb: Problem,
+    theta: Tensor,
+    grad: Tensor,
+    gamma: float,
+    cfg: ASICPConfig,
+    q0: Tensor,
+    dlogp_extra: Tensor | None = None,
+    extra_ratio: float | None = None,
+) -> Tensor:
+    """One Stein step of every preshape's block.
+
+    ``dlogp_extra (J, 7)``: a further log-posterior gradient (the hybrid's learned energy), added
+    to the matching likelihood's; with ``extra_ratio`` its translation and rotation parts are each
+    scaled down, per particle, to at most that multiple of the matching term's norm, so that it
+    steers the matching but never drags a particle off the surface.
+    """
     P, n = pb.P, pb.n
     th = theta.view(P, n, 7)
     g = grad.view(P, n, 7)
@@ -96,7 +112,18 @@ def svgd_update(pb: Problem, theta: Tensor, grad: Tensor, gamma: float, cfg: ASI
     dlogp_t = -(N / cfg.temperature) * g[..., :3] - (t - pb.com) / (cfg.prior_sigma**2)
     mu = q0.view(P, n, 4)
     mu = mu * torch.where((mu * q).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(q.dtype)
-    dlogp_q = -(N / cfg.temperature_rotation) * A * g[..., 3:] + cfg.prior_kappa * mu
+    match_q = -(N / cfg.temperature_rotation) * A * g[..., 3:]
+    dlogp_q = match_q + cfg.prior_kappa * mu
+    if dlogp_extra is not None:
+        extra = dlogp_extra.view(P, n, 7)
+        e_t, e_q = extra[..., :3], extra[..., 3:] - (extra[..., 3:] * q).sum(-1, keepdim=True) * q
+        if extra_ratio is not None:
+            m_q = match_q - (match_q * q).sum(-1, keepdim=True) * q
+            m_t = -(N / cfg.temperature) * g[..., :3]
+            e_t = e_t * (extra_ratio * m_t.norm(dim=-1, keepdim=True) / e_t.norm(dim=-1, keepdim=True).clamp_min(1e-12)).clamp(max=1.0)
+            e_q = e_q * (extra_ratio * m_q.norm(dim=-1, keepdim=True) / e_q.norm(dim=-1, keepdim=True).clamp_min(1e-12)).clamp(max=1.0)
+        dlogp_t = dlogp_t + e_t
+        dlogp_q = dlogp_q + e_q
     dlogp_q = dlogp_q - (dlogp_q * q).sum(-1, keepdim=True) * q
     phi_t, phi_q = svgd_direction(t, q, dlogp_t, dlogp_q, gamma, cfg.bandwidth_translation, cfg.bandwidth_rotation)
     t_new = t + cfg.svgd_step * cfg.temperature * phi_t

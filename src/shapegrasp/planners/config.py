@@ -28,6 +28,7 @@ __all__ = [
     "AntipodalConfig",
     "RandomConfig",
     "HybridConfig",
+    "EnergyConfig",
     "TopDownConfig",
     "parse_config",
     "config_from_dict",
@@ -285,26 +286,44 @@ class RandomConfig:
 
 
 @dataclass(frozen=True)
-class HybridConfig:
-    """Stein energy-based grasp (Algorithm 5.1, §5.3.4)."""
+class HybridConfig(ASICPConfig):
+    """Stein energy-based grasp (Algorithm 5.1) on Annealed Stein ICP's matching.
+
+    Every AS-ICP option applies (particles of every preshape, Stein phase, SGD refinement, the
+    contact ranking); the learned energy joins the Stein drive and the final ranking
+    (docs/ENERGY.md, "Hybrid planner").
+    """
+
+    model: str | None = None  # checkpoint folder; None: the model shipped for the gripper
+    energy_weight: float = 1.0  # β: the Stein posterior gains β·log σ(−E), the energy's probability that the grasp holds (0: off)
+    energy_iterations: int | None = None  # the last this many Stein iterations feel the energy (None: all)
+    energy_ratio: float | None = 1.0  # the energy's pull is at most this multiple of the matching pull, per particle (None: unbounded)
+    select_energy: float = 1.0  # weight of −E (a log-odds) in the final score
+    select_matching: float = 1.0  # weight of the contact ranking's score (also a log-odds) in the final score
+    rerank_candidates: int = 64  # the best free candidates by the contact ranking that the energy re-ranks
+
+    def validate(self) -> None:
+        _non_negative(self, "energy_weight", "select_energy", "select_matching", "rerank_candidates")
+        if self.energy_ratio is not None and not self.energy_ratio >= 0:
+            raise ConfigError(f"energy_ratio must be >= 0 or null, got {self.energy_ratio!r}")
+        if self.energy_iterations is not None and self.energy_iterations < 0:
+            raise ConfigError(f"energy_iterations must be >= 0 or null, got {self.energy_iterations!r}")
+
+
+@dataclass(frozen=True)
+class EnergyConfig:
+    """SVGD on the learned energy alone (the ``energy`` method: the ablation of §5.4)."""
 
     model: str | None = None  # checkpoint folder; None: the model shipped for the gripper
     iterations: int = 40  # K
-    lr: float = 0.01  # Adam learning rate (§5.3.4)
-    match_scale: float = 100.0  # the 100 of w = 100 tanh(|∇E| / |ḡ|) (eq. 5.9)
+    lr: float = 0.01  # Adam learning rate on the SVGD direction (§5.3.4)
     bandwidth_translation: float = 0.0025  # RBF bandwidth h on the TCP position, m² (fixed, §5.3.4)
     bandwidth_rotation: float | None = None  # None: median heuristic (eq. 5.8)
     anneal_cycles: int = 5  # γ(k) of eq. 4.6
     anneal_power: float = 2.0
-    regularize: bool = True  # the decaying ICP term (1 − k/K) ḡ of eq. 5.11
-    reference_preshape: int = 0  # preshape used while optimising (index)
-    w_com: float = 1.0  # ICP loss weights (eq. 4.2)
+    w_com: float = 1.0  # weights of the matching error reported for each grasp (eq. 4.2)
     w_ct: float = 1.0
-    batch_fraction: float = 2.0 / 3.0  # mini-batch ramp, as AS-ICP
-    select_energy: float = 1.0  # weight of norm(energy) in the final choice
-    select_matching: float = 1.0  # weight of norm(matching error); 0 for energy only
-    partial_error: float = 1.0  # weight of PartialError (eq. 5.12; the thesis's best variant uses it)
-    point_in_grasp: float = 1.0  # weight of PointInGrasp (eq. 5.13; likewise)
+    batch_fraction: float = 2.0 / 3.0  # mini-batch ramp of the collision test
     table_clearance: float = 0.005
     table_step: float = 0.001
     collision_points: int = 256
@@ -314,7 +333,6 @@ class HybridConfig:
     max_grasps: int = 50
     clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
     occlusion_depth: float = 0.02  # single views: assume material this far behind each seen point along its camera ray, m (0: off)
-    energy_only: bool = False  # the "energy" method: no ICP terms at all
     init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=100, top_down=6))
 
 
@@ -422,9 +440,9 @@ def load_config(method: str, path: str) -> Any:
 
 
 def _validate(cfg: Any) -> None:
+    if hasattr(cfg, "validate"):
+        cfg.validate()
     if not hasattr(cfg, "init"):  # configs without initial particles (the baselines) check themselves
-        if hasattr(cfg, "validate"):
-            cfg.validate()
         return
     init = cfg.init
     if init.method not in ("fibonacci", "gmm"):

@@ -1,22 +1,29 @@
 """Stein energy-based grasp: the hybrid planner (thesis chapter 5, Algorithm 5.1) and the
 energy-only planner.
 
-Particles are TCP-frame poses of one reference preshape (§5.5.1: "a single preshape"). Each
-iteration computes the SGD-ICP gradient ``ḡ`` (replaced by the SDF collision gradient where the
-hand collides) and the energy gradient ``∇θE`` of the learned model, and moves the particles by
-SVGD (eqs. 5.4-5.10) with Adam (lr 1e-2):
+The hybrid is Annealed Stein ICP (:mod:`shapegrasp.planners.as_icp`) with the learned energy
+``E`` inside it, as Algorithm 5.1 puts it inside SVGD. Particles of every preshape start as
+AS-ICP's do; each Stein iteration drives them by the matching gradient and, for the last
+``energy_iterations``, by the energy's too. The posterior the particles sample is the matching
+likelihood times ``σ(−E)^β``, the model's probability that the grasp holds (its energy is a
+log-odds: it was trained with ``softplus(E⁺ − E⁻)``), so
 
-    ∇log p = −γ(k) (w N ḡ + ∇θE),   w = 100 tanh(‖∇θE‖ / ‖ḡ‖)                        (5.9-5.10)
-    θ ← Adam(θ, −φ̂(θ))  then  θ ← θ − (1 − k/K) A ḡ                                   (5.11)
+    ∇log p = ∇log p_match − β σ(E) ∇θE
 
-with an RBF kernel of fixed bandwidth on the TCP position and the dot-product kernel with the
-median heuristic on rotation (5.8). At the end every particle takes the preshape with the lowest
-matching error that is collision-free (Algorithm 5.1 lines 10-12), and the particles are ranked by
-``norm(energy) + norm(matching error)`` (line 13), optionally plus the PartialError (5.12) and
-PointInGrasp (5.13) terms.
+— the energy pulls hardest where the model expects a failure and lets go where it expects a hold.
+Its pull is bounded per particle by ``energy_ratio`` times the matching term's, so that it steers
+the matching and never drags a particle off the surface on its own (the role of the adaptive
+weight of eq. 5.9).
+The SGD-ICP refinement that follows is Algorithm 5.1's decaying ICP regulariser (eq. 5.11) run to
+convergence: it puts the particles back on the observed surface wherever the energy moved them.
+Selection (lines 10-13): the exact collision test and AS-ICP's contact ranking find the best
+``rerank_candidates`` free grasps, and they are ranked by
+``select_matching · (contact score) + select_energy · (−E)``, both log-odds, keeping the contact
+ranking's demotions of grasps that close on air.
 
-``energy`` (energy only) drops every ICP term: SVGD on ``∇θE`` alone, collision avoidance kept,
-each particle takes its lowest-energy free preshape, ranking by energy.
+``energy`` (energy only, the ablation) drops every ICP term: SVGD on ``∇θE`` alone with a fixed
+RBF bandwidth and Adam (§5.3.4), collision avoidance kept, each particle takes its lowest-energy
+free preshape, ranking by energy alone.
 """
 
 from __future__ import annotations
@@ -25,56 +32,100 @@ import dataclasses
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
-from scipy.spatial import ConvexHull
 from torch import Tensor
 
 from shapegrasp.energy.checkpoint import pretrained_path
 from shapegrasp.energy.field import EnergyField, load_energy_model
-from shapegrasp.errors import CheckpointError
 from shapegrasp.geometry import quaternion as Q
-from shapegrasp.planners.as_icp import anneal, svgd_direction
-from shapegrasp.planners.config import HybridConfig
-from shapegrasp.planners.icp import History, evaluate, lift_off_table
+from shapegrasp.planners.as_icp import anneal, svgd_direction, svgd_update
+from shapegrasp.planners.config import EnergyConfig, HybridConfig
+from shapegrasp.planners.icp import History, SGDLoop, evaluate, lift_off_table, run_sgd
 from shapegrasp.planners.matching import transform
 from shapegrasp.planners.problem import Problem, problem_for
 from shapegrasp.planners.result import PlanResult
 from shapegrasp.planners.select import Evaluation, grasp_free, to_grasps
+from shapegrasp.planners.sgd_icp import finish
 from shapegrasp.planners.stats import PlanStats, StageTimer
 
-__all__ = ["HybridConfig", "plan_hybrid", "plan_energy"]
+__all__ = ["HybridConfig", "EnergyConfig", "plan_hybrid", "plan_energy"]
 
 
-def _norm01(x: Tensor) -> Tensor:
-    lo, hi = x.min(), x.max()
-    return (x - lo) / (hi - lo).clamp_min(1e-12)
+def _model_stats(cfg, gripper, model, model_cfg) -> dict:
+    return {
+        "model": str(Path(cfg.model) if cfg.model else pretrained_path(gripper.name)),
+        "model_variant": model.config.variant,
+        "trained_on": model_cfg.get("training", {}).get("data", {}),
+    }
 
 
-def _inner_hulls(pb: Problem) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per preshape, the half-spaces of the convex hull of S (TCP frame): the closing region B."""
-    out = []
-    for p in range(pb.P):
-        pts = pb.S_true_tcp[p][pb.S_w[p] > 0].detach().cpu().numpy().astype(np.float64)
-        h = ConvexHull(pts)
-        out.append((h.equations[:, :3], h.equations[:, 3]))
-    return out
+def plan_hybrid(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed: int) -> PlanResult:
+    timer = StageTimer()
+    model, model_cfg, load_s = load_energy_model(cfg.model, gripper.name, device)
+    timer.lap("load")
+    pb = problem_for(planning_input, gripper, cfg, device, seed)
+    ef = EnergyField(model, pb.object_points, pb.com, pb.gripper, seed)
+    timer.lap("setup")
+    total = cfg.iterations
+    ramp = max(cfg.batch_fraction * total, 1.0)
+    frac = lambda k: min(k + 1, ramp) / ramp  # noqa: E731
+    hist = History()
+    theta = pb.theta0
+    q0 = pb.theta0[:, 3:].clone()
+    first = 0 if cfg.energy_iterations is None else max(cfg.svgd_iterations - cfg.energy_iterations, 0)
+    t_energy = 0.0
+    for k in range(cfg.svgd_iterations):
+        step = evaluate(pb, theta, frac(k), cfg.w_com, cfg.w_ct, cfg.collision_margin)
+        gamma = anneal(k, total, cfg.anneal_cycles, cfg.anneal_power)
+        extra = None
+        if cfg.energy_weight > 0 and k >= first:
+            s = time.perf_counter()
+            E, gE = ef.energy_and_grad(theta, pb.preshape)
+            t_energy += time.perf_counter() - s
+            # ∇ β log σ(−E) = −β σ(E) ∇E; colliding particles follow the collision gradient alone
+            extra = -cfg.energy_weight * torch.sigmoid(E)[:, None] * gE * (~step.colliding)[:, None].to(gE.dtype)
+            hist.energy.append(float(E.mean()))
+        theta = svgd_update(pb, theta, step.grad, gamma, cfg, q0, dlogp_extra=extra, extra_ratio=cfg.energy_ratio)
+        theta = lift_off_table(pb, theta, step.min_z, cfg.table_clearance, cfg.table_step)
+        hist.loss.append(float(step.loss.mean()))
+        hist.colliding.append(int(step.colliding.sum()))
+        hist.converged.append(0)
+    theta, converged = run_sgd(pb, theta, SGDLoop.of(cfg, cfg.sgd_iterations, cfg.svgd_iterations, frac), hist)
+    timer.lap("optimise")
 
+    def rerank(th: Tensor, order: Tensor, score: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        nonlocal t_energy
+        energy = torch.full_like(score, float("nan"))
+        if order.numel() == 0:
+            return order, score, energy
+        s = time.perf_counter()
+        with torch.no_grad():
+            E = ef.energy(th[order], pb.preshape[order]).to(score.dtype)
+        t_energy += time.perf_counter() - s
+        tier = torch.round(score[order] / 1e3)  # the contact ranking's demotions: −1000 per failed check
+        new = cfg.select_matching * (score[order] - 1e3 * tier) - cfg.select_energy * E + 1e3 * tier
+        out = score.clone()
+        out[order] = new
+        energy[order] = E
+        return order[torch.argsort(-new, stable=True)], out, energy
 
-def _points_in_grasp(pb: Problem, theta: Tensor, preshape: Tensor, hulls) -> Tensor:
-    """Number of object points inside each particle's closing region (eq. 5.13's Σ 1[p ∈ B])."""
-    R = Q.to_rotmat(theta[:, 3:])
-    local = (pb.object_points[None] - theta[:, None, :3]) @ R  # (J, N, 3) in the TCP frame
-    counts = torch.zeros(len(theta), dtype=theta.dtype, device=theta.device)
-    for p in range(pb.P):
-        sel = (preshape == p).nonzero().squeeze(-1)
-        if sel.numel() == 0:
-            continue
-        A = torch.as_tensor(hulls[p][0], dtype=theta.dtype, device=theta.device)
-        b = torch.as_tensor(hulls[p][1], dtype=theta.dtype, device=theta.device)
-        inside = ((local[sel] @ A.T + b) <= 0).all(-1)  # (s, N)
-        counts[sel] = inside.sum(-1).to(theta.dtype)
-    return counts
+    result = finish(
+        "hybrid",
+        pb,
+        theta,
+        converged,
+        cfg,
+        planning_input,
+        timer,
+        hist,
+        extra_stats={"svgd_iterations": cfg.svgd_iterations, "energy_history": hist.energy, **_model_stats(cfg, gripper, model, model_cfg)},
+        rerank=(cfg.rerank_candidates, rerank),
+    )
+    # the model was loaded once (memoised): its own load time, not the (tiny) lookup's
+    stages = dict(result.timing)
+    stages.pop("load", None)
+    result.timing = {"model_load": load_s, **stages, "energy_gradient": t_energy}
+    return result
 
 
 def _choose_preshapes(pb: Problem, theta: Tensor, key: Tensor, margin: float = 0.0) -> tuple[Tensor, Tensor, Tensor]:
@@ -111,16 +162,16 @@ def _matching_all_preshapes(pb: Problem, theta: Tensor) -> Tensor:
     return ((d2 * w).sum(1) / w.sum(1)).view(J, P)
 
 
-def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed: int, method: str) -> PlanResult:
+def plan_energy(planning_input, gripper, cfg: EnergyConfig, device: torch.device, seed: int) -> PlanResult:
+    """SVGD on the learned energy alone: particles of the widest preshape (index 0), each ending
+    in its lowest-energy collision-free preshape, ranked by energy."""
     timer = StageTimer()
     model, model_cfg, load_s = load_energy_model(cfg.model, gripper.name, device)
     timer.lap("load")
     pb = problem_for(planning_input, gripper, cfg, device, seed)
-    if not 0 <= cfg.reference_preshape < pb.P:
-        raise CheckpointError(f"reference_preshape {cfg.reference_preshape} is not a preshape of {gripper.name}")
     n = pb.n
-    ref = torch.full((n,), cfg.reference_preshape, dtype=torch.long, device=device)
-    pb = dataclasses.replace(pb, P=pb.P, preshape=ref, theta0=pb.theta0[:n].clone())
+    ref = torch.zeros(n, dtype=torch.long, device=device)
+    pb = dataclasses.replace(pb, preshape=ref, theta0=pb.theta0[:n].clone())
     ef = EnergyField(model, pb.object_points, pb.com, pb.gripper, seed)
     timer.lap("setup")
 
@@ -129,10 +180,9 @@ def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed:
     adam = torch.optim.Adam([opt_theta], lr=cfg.lr)
     K = cfg.iterations
     ramp = max(cfg.batch_fraction * K, 1.0)
-    A = pb.precond[cfg.reference_preshape]
+    A = pb.precond[0]
     hist = History()
     t_energy = t_icp = 0.0
-    energy_only = cfg.energy_only
     for k in range(K):
         s = time.perf_counter()
         step = evaluate(pb, theta, min(k + 1, ramp) / ramp, cfg.w_com, cfg.w_ct, cfg.collision_margin)
@@ -141,14 +191,10 @@ def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed:
         E, gE = ef.energy_and_grad(theta, ref)
         t_energy += time.perf_counter() - s
         g = step.grad.clone()
-        g[:, 3:] = g[:, 3:] * A  # the preconditioned ICP step, as in SGD-ICP
+        g[:, 3:] = g[:, 3:] * A
         gamma = anneal(k, K, cfg.anneal_cycles, cfg.anneal_power)
-        if energy_only:
-            # collision avoidance still applies: colliding particles follow the collision gradient
-            drive = -torch.where(step.colliding[:, None], g * n, gE)
-        else:
-            w = cfg.match_scale * torch.tanh(gE.norm(dim=-1) / g.norm(dim=-1).clamp_min(1e-12))
-            drive = -(w[:, None] * n * g + gE)
+        # collision avoidance still applies: colliding particles follow the collision gradient
+        drive = -torch.where(step.colliding[:, None], g * n, gE)
         t, q = theta[None, :, :3], theta[None, :, 3:]
         dq = drive[None, :, 3:] - (drive[None, :, 3:] * q).sum(-1, keepdim=True) * q
         phi_t, phi_q = svgd_direction(t, q, drive[None, :, :3], dq, gamma, cfg.bandwidth_translation, cfg.bandwidth_rotation)
@@ -158,51 +204,29 @@ def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed:
         opt_theta.grad = -phi
         adam.step()
         new = opt_theta.detach().clone()
-        if cfg.regularize and not energy_only:
-            new = new - (1.0 - k / K) * g
         new = torch.cat([new[:, :3], Q.normalize(new[:, 3:])], dim=-1)
         theta = lift_off_table(pb, new, step.min_z, cfg.table_clearance, cfg.table_step)
-        hist.loss.append(float(E.mean()))
+        hist.energy.append(float(E.mean()))
         hist.colliding.append(int(step.colliding.sum()))
     timer.lap("optimise")
 
-    # final choice (Algorithm 5.1 lines 10-13)
-    P = pb.P
-    J = len(theta)
-    me_all = _matching_all_preshapes(pb, theta)  # (J, P)
-    if energy_only:
-        with torch.no_grad():
-            e_all = torch.stack([ef.energy(theta, torch.full((J,), p, dtype=torch.long, device=device)) for p in range(P)], 1).to(
-                theta.dtype
-            )
-        chosen, clear, free = _choose_preshapes(pb, theta, e_all, cfg.clearance_margin)
-    else:
-        chosen, clear, free = _choose_preshapes(pb, theta, me_all, cfg.clearance_margin)
+    # final choice (Algorithm 5.1 lines 10-13, energy only)
+    P, J = pb.P, len(theta)
     with torch.no_grad():
-        energy = ef.energy(theta, chosen).to(theta.dtype)
-    me = me_all.gather(1, chosen[:, None]).squeeze(1)
+        e_all = torch.stack([ef.energy(theta, torch.full((J,), p, dtype=torch.long, device=device)) for p in range(P)], 1).to(theta.dtype)
+    chosen, clear, free = _choose_preshapes(pb, theta, e_all, cfg.clearance_margin)
+    energy = e_all.gather(1, chosen[:, None]).squeeze(1)
+    me = _matching_all_preshapes(pb, theta).gather(1, chosen[:, None]).squeeze(1)
     com_distance = (theta[:, :3] - pb.com).norm(dim=-1)
     idx = free.nonzero().squeeze(-1)
     score = torch.full((J,), float("-inf"), dtype=theta.dtype, device=device)
-    if idx.numel():
-        cost = cfg.select_energy * _norm01(energy[idx])
-        if not energy_only:
-            cost = cost + cfg.select_matching * _norm01(me[idx])
-        if cfg.partial_error:
-            approach = Q.rotate(theta[idx, 3:], torch.tensor([0.0, 0.0, 1.0], dtype=theta.dtype, device=device).expand(len(idx), 3))
-            # eq. 5.12 in a z-up frame: horizontal approaches (|a_z| small) are penalised
-            cost = cost + cfg.partial_error * torch.sigmoid(10.0 * (0.5 - approach[:, 2].abs()))
-        if cfg.point_in_grasp:
-            counts = _points_in_grasp(pb, theta[idx], chosen[idx], _inner_hulls(pb))
-            cost = cost + cfg.point_in_grasp * torch.exp(-counts / 10.0)
-        score[idx] = -cost
+    score[idx] = -energy[idx]
     order = idx[torch.argsort(-score[idx], stable=True)]
     if cfg.max_grasps:
         order = order[: cfg.max_grasps]
     ev = Evaluation(loss=-score, matching_error=me, com_distance=com_distance, clearance=clear, free=free)
     grasps = to_grasps(pb, theta, order, ev, score, planning_input.T_cloud_plan, energy=energy, preshape=chosen)
     timer.lap("select")
-    # the model was loaded once (memoised): its own load time, not the (tiny) lookup's
     del timer.stages["load"]
     timer.stages = {"model_load": load_s, **timer.stages, "energy_gradient": t_energy, "icp": t_icp}
     stats = PlanStats.of_input(
@@ -213,22 +237,9 @@ def _run(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed:
         collision_checked=int(free.numel()),
         extra={
             "collision_free": int(free.sum()),
-            "model": str(Path(cfg.model) if cfg.model else pretrained_path(gripper.name)),
-            "model_variant": model.config.variant,
-            "energy_history": hist.loss,
+            "energy_history": hist.energy,
             "colliding_history": hist.colliding,
-            "trained_on": model_cfg.get("training", {}).get("data", {}),
+            **_model_stats(cfg, gripper, model, model_cfg),
         },
     )
-    result = PlanResult.of_planner(method, gripper, grasps, timer, cfg, stats, planning_input)
-    return result
-
-
-def plan_hybrid(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed: int) -> PlanResult:
-    return _run(planning_input, gripper, cfg, device, seed, "hybrid")
-
-
-def plan_energy(planning_input, gripper, cfg: HybridConfig, device: torch.device, seed: int) -> PlanResult:
-    # Energy only: no ICP term, and the ranking is the energy's alone (no eq. 5.12/5.13 terms).
-    cfg = dataclasses.replace(cfg, energy_only=True, select_matching=0.0, partial_error=0.0, point_in_grasp=0.0)
-    return _run(planning_input, gripper, cfg, device, seed, "energy")
+    return PlanResult.of_planner("energy", gripper, grasps, timer, cfg, stats, planning_input)

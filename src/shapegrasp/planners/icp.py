@@ -37,6 +37,7 @@ class History:
     loss: list[float] = field(default_factory=list)
     colliding: list[int] = field(default_factory=list)
     converged: list[int] = field(default_factory=list)
+    energy: list[float] = field(default_factory=list)  # the hybrid: mean learned energy, per iteration that used it
 
 
 def hand_min_z(pb: Problem, theta: Tensor, preshape: Tensor | None = None, R: Tensor | None = None) -> Tensor:

@@ -89,9 +89,12 @@ REGISTRY = Registry()
 REGISTRY.register("sgd-icp", C.SGDICPConfig, "shapegrasp.planners.sgd_icp:plan_sgd_icp", "batched SGD-ICP shape matching (thesis ch. 3)")
 REGISTRY.register("as-icp", C.ASICPConfig, "shapegrasp.planners.as_icp:plan_as_icp", "Annealed Stein ICP (thesis ch. 4)")
 REGISTRY.register(
-    "hybrid", C.HybridConfig, "shapegrasp.planners.hybrid:plan_hybrid", "Stein updates with the learned energy (thesis ch. 5)"
+    "hybrid",
+    C.HybridConfig,
+    "shapegrasp.planners.hybrid:plan_hybrid",
+    "Annealed Stein ICP with the learned energy in its updates and ranking (thesis ch. 5)",
 )
-REGISTRY.register("energy", C.HybridConfig, "shapegrasp.planners.hybrid:plan_energy", "Stein updates on the learned energy alone")
+REGISTRY.register("energy", C.EnergyConfig, "shapegrasp.planners.hybrid:plan_energy", "Stein updates on the learned energy alone")
 REGISTRY.register("antipodal", C.AntipodalConfig, "shapegrasp.planners.baselines:plan_antipodal", "GPD-style antipodal sampling baseline")
 REGISTRY.register("random", C.RandomConfig, "shapegrasp.planners.baselines:plan_random", "random collision-free poses: the floor")
 REGISTRY.register(

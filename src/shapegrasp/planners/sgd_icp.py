@@ -34,15 +34,36 @@ def plan_sgd_icp(planning_input, gripper, cfg: SGDICPConfig, device: torch.devic
 
 
 def finish(
-    method, pb, theta, converged, cfg, planning_input, timer: StageTimer, hist, energy=None, extra_stats=None, max_grasps=None, chunk=64
+    method,
+    pb,
+    theta,
+    converged,
+    cfg,
+    planning_input,
+    timer: StageTimer,
+    hist,
+    energy=None,
+    extra_stats=None,
+    max_grasps=None,
+    chunk=64,
+    rerank=None,
 ) -> PlanResult:
     """Rank the particles (:func:`~shapegrasp.planners.select.rank_particles`) and package them
-    (at most ``max_grasps``, default the config's)."""
+    (at most ``max_grasps``, default the config's).
+
+    ``rerank``: ``(candidates, fn)``: the best ``candidates`` free particles are found and
+    ``fn(theta, order, score) -> (order, score, energy)`` orders them anew (the hybrid's energy).
+    """
     limit = cfg.max_grasps if max_grasps is None else max_grasps
+    wanted = limit if rerank is None or not limit else max(limit, rerank[0])
     order, ev, checked, theta = rank_particles(
-        pb, theta, cfg.w_com, cfg.w_ct, limit, margin=cfg.clearance_margin, ranking=getattr(cfg, "ranking", None), chunk=chunk
+        pb, theta, cfg.w_com, cfg.w_ct, wanted, margin=cfg.clearance_margin, ranking=getattr(cfg, "ranking", None), chunk=chunk
     )
     score = -ev.loss if ev.score is None else ev.score
+    if rerank is not None:
+        order, score, energy = rerank[1](theta, order, score)
+        if limit:
+            order = order[:limit]
     grasps = to_grasps(pb, theta, order, ev, score, planning_input.T_cloud_plan, energy=energy)
     timer.lap("select")
     stats = PlanStats.of_input(
