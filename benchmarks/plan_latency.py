@@ -115,7 +115,7 @@ def household(args) -> int:
     )
     print("| method | p50 (s) | p90 (s) | max (s) | refused |")
     print("|---|---:|---:|---:|---:|")
-    for method in ("as-icp", "sgd-icp", "hybrid", "energy", "antipodal", "random"):
+    for method in args.methods.split(","):
         plan(views[0][0], g, method=method, seed=0, check_fit=False, device=args.device)  # warm-up
         times, refused = [], 0
         for inp, _, _ in views:
@@ -137,6 +137,7 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--methods", default="as-icp,sgd-icp,hybrid,energy,antipodal,random", help="--household: the methods timed")
     ap.add_argument("--scaling", action="store_true", help="also time 100/300/1000/3000 particles")
     ap.add_argument(
         "--household",

@@ -103,7 +103,10 @@ def test_report_files_are_complete(compared):
         assert d["groups"] == (1 if executed == 2 else 0)
         if d["groups"]:
             assert d["translation_m"]["median"] >= 0 and 0 <= d["rotation"]["median"] <= 1
-    assert doc["results"]["hybrid"]["planner_overrides"]["svgd_iterations"] == 3 and doc["results"]["hybrid"]["planner"]["energy_weight"] == 1.0
+    assert (
+        doc["results"]["hybrid"]["planner_overrides"]["svgd_iterations"] == 3
+        and doc["results"]["hybrid"]["planner"]["energy_weight"] == 1.0
+    )
     assert doc["results"]["antipodal"]["planner_overrides"] is None and doc["results"]["antipodal"]["planner"]["surface_points"] == 60
     md = (out / "comparison.md").read_text()
     for m in METHODS:

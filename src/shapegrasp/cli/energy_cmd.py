@@ -41,7 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--scheme", default="group", choices=["raw", "balanced", "localized", "group"], help="data processing (§5.4.1)")
     t.add_argument(
         "--variant",
-        default="pose",
+        default="local",
         choices=["pose", "posed", "local"],
         help="pose into the MLP (fast), posed gripper cloud (thesis), or pose plus the object points between the fingers",
     )
@@ -52,7 +52,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--positives-per-group", type=int, default=24)
-    t.add_argument("--hard-negatives", type=float, default=0.0, help="share of negatives that are real failures of the same view (0-1)")
+    t.add_argument(
+        "--hard-negatives",
+        type=float,
+        default=1.0,
+        help="share of negatives that are real failures of the same view (0-1; the shipped model: 1, the thesis: 0)",
+    )
     t.add_argument("--objects", help="restrict to these objects (split name or comma-separated)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--gripper", help="gripper the data is for (default: the one recorded in the file)")

@@ -80,6 +80,8 @@ def load_checkpoint(folder: str | Path, device: str | torch.device = "cpu", grip
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise CheckpointError(f"corrupt weights {folder / WEIGHTS}: {first}") from None
     own = model.state_dict()
+    # checkpoints written when the per-point layers were 1x1 convolutions: (out, in, 1) weights
+    state = {k: v[..., 0] if k in own and v.dim() == 3 and v.shape[-1] == 1 and own[k].dim() == 2 else v for k, v in state.items()}
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     if missing or unexpected:

@@ -50,8 +50,8 @@ class EnergyModelConfig:
     object_points: int = 256  # points of the object cloud fed to the encoder
     gripper_points: int = 128  # points of the gripper cloud fed to the encoder
     length_scale: float = 0.1  # metres per network unit
-    local_points: int = 64  # local variant: object points nearest the TCP, in the grasp frame
-    local_widths: tuple[int, ...] = (64, 64, 128)  # local variant: the local encoder's 1x1 convolutions
+    local_points: int = 32  # local variant: object points nearest the TCP, in the grasp frame
+    local_widths: tuple[int, ...] = (32, 64)  # local variant: the local encoder's per-point layers
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -64,22 +64,25 @@ class EnergyModelConfig:
 
 
 class PointNetEncoder(nn.Module):
-    """Shared per-point MLP (1×1 convolutions) + max pool + FC/LayerNorm/ReLU. Permutation invariant."""
+    """Shared per-point MLP (the thesis's 1×1 convolutions, as linear layers over all points at
+    once: the same function, 3-4× faster on a CPU) + max pool + FC/LayerNorm/ReLU. Permutation
+    invariant."""
 
     def __init__(self, widths: tuple[int, ...], out_dim: int, in_dim: int = 3):
         super().__init__()
         layers: list[nn.Module] = []
         c = in_dim
         for w in widths:
-            layers += [nn.Conv1d(c, w, 1), nn.BatchNorm1d(w), nn.ReLU(inplace=True)]
+            layers += [nn.Linear(c, w), nn.BatchNorm1d(w), nn.ReLU(inplace=True)]
             c = w
         self.convs = nn.Sequential(*layers)
         self.head = nn.Sequential(nn.Linear(c, out_dim), nn.LayerNorm(out_dim), nn.ReLU(inplace=True))
 
     def forward(self, points: Tensor) -> Tensor:
         """``points (B, N, 3)`` → features ``(B, out_dim)``."""
-        x = self.convs(points.transpose(1, 2))  # (B, C, N)
-        return self.head(x.max(dim=2).values)
+        B, N, C = points.shape
+        x = self.convs(points.reshape(B * N, C)).view(B, N, -1)
+        return self.head(x.max(dim=1).values)
 
 
 def pose_features(tcp_rel: Tensor, q: Tensor, length_scale: float) -> Tensor:

@@ -296,8 +296,8 @@ class HybridConfig(ASICPConfig):
 
     model: str | None = None  # checkpoint folder; None: the model shipped for the gripper
     energy_weight: float = 1.0  # β: the Stein posterior gains β·log σ(−E), the energy's probability that the grasp holds (0: off)
-    energy_iterations: int | None = None  # the last this many Stein iterations feel the energy (None: all)
-    energy_ratio: float | None = 1.0  # the energy's pull is at most this multiple of the matching pull, per particle (None: unbounded)
+    energy_iterations: int | None = 5  # the last this many Stein iterations feel the energy (None: all)
+    energy_ratio: float | None = 0.25  # the energy's pull is at most this multiple of the matching pull, per particle (None: unbounded)
     select_energy: float = 1.0  # weight of −E (a log-odds) in the final score
     select_matching: float = 1.0  # weight of the contact ranking's score (also a log-odds) in the final score
     rerank_candidates: int = 64  # the best free candidates by the contact ranking that the energy re-ranks

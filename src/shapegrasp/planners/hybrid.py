@@ -4,7 +4,7 @@ energy-only planner.
 The hybrid is Annealed Stein ICP (:mod:`shapegrasp.planners.as_icp`) with the learned energy
 ``E`` inside it, as Algorithm 5.1 puts it inside SVGD. Particles of every preshape start as
 AS-ICP's do; each Stein iteration drives them by the matching gradient and, for the last
-``energy_iterations``, by the energy's too. The posterior the particles sample is the matching
+``energy_iterations`` (5 of 15), by the energy's too. The posterior the particles sample is the matching
 likelihood times ``σ(−E)^β``, the model's probability that the grasp holds (its energy is a
 log-odds: it was trained with ``softplus(E⁺ − E⁻)``), so
 
