@@ -33,7 +33,7 @@ from shapegrasp.planners.result import PlanResult
 from shapegrasp.planners.sgd_icp import finish
 from shapegrasp.planners.stats import StageTimer
 
-__all__ = ["plan_as_icp", "anneal", "svgd_direction"]
+__all__ = ["plan_as_icp", "anneal", "anneal_and_refine", "svgd_direction", "svgd_update"]
 
 
 def anneal(k: int, total: int, cycles: int, power: float) -> float:
@@ -131,24 +131,35 @@ def svgd_update(
     return torch.cat([t_new, q_new], dim=-1).reshape(P * n, 7)
 
 
-def plan_as_icp(planning_input, gripper, cfg: ASICPConfig, device: torch.device, seed: int) -> PlanResult:
-    timer = StageTimer()
-    pb = problem_for(planning_input, gripper, cfg, device, seed)
-    timer.lap("setup")
+def anneal_and_refine(pb: Problem, cfg: ASICPConfig, hist: History, extra=None, extra_ratio: float | None = None) -> tuple[Tensor, Tensor]:
+    """AS-ICP's optimisation of the problem's particles: ``svgd_iterations`` Stein steps, then
+    SGD-ICP refinement; returns the particles and which converged.
+
+    ``extra(k, theta, step)``: a further log-posterior gradient ``(J, 7)`` for Stein iteration
+    ``k`` (or None), bounded by ``extra_ratio`` (:func:`svgd_update`): the hybrid's energy.
+    """
     total = cfg.iterations
     ramp = max(cfg.batch_fraction * total, 1.0)
     frac = lambda k: min(k + 1, ramp) / ramp  # noqa: E731
-    hist = History()
     theta = pb.theta0
     q0 = pb.theta0[:, 3:].clone()
     for k in range(cfg.svgd_iterations):
         step = evaluate(pb, theta, frac(k), cfg.w_com, cfg.w_ct, cfg.collision_margin)
         gamma = anneal(k, total, cfg.anneal_cycles, cfg.anneal_power)
-        theta = svgd_update(pb, theta, step.grad, gamma, cfg, q0)
+        dlogp = None if extra is None else extra(k, theta, step)
+        theta = svgd_update(pb, theta, step.grad, gamma, cfg, q0, dlogp_extra=dlogp, extra_ratio=extra_ratio)
         theta = lift_off_table(pb, theta, step.min_z, cfg.table_clearance, cfg.table_step)
         hist.loss.append(float(step.loss.mean()))
         hist.colliding.append(int(step.colliding.sum()))
         hist.converged.append(0)
-    theta, converged = run_sgd(pb, theta, SGDLoop.of(cfg, cfg.sgd_iterations, cfg.svgd_iterations, frac), hist)
+    return run_sgd(pb, theta, SGDLoop.of(cfg, cfg.sgd_iterations, cfg.svgd_iterations, frac), hist)
+
+
+def plan_as_icp(planning_input, gripper, cfg: ASICPConfig, device: torch.device, seed: int) -> PlanResult:
+    timer = StageTimer()
+    pb = problem_for(planning_input, gripper, cfg, device, seed)
+    timer.lap("setup")
+    hist = History()
+    theta, converged = anneal_and_refine(pb, cfg, hist)
     timer.lap("optimise")
     return finish("as-icp", pb, theta, converged, cfg, planning_input, timer, hist, extra_stats={"svgd_iterations": cfg.svgd_iterations})

@@ -38,9 +38,9 @@ from torch import Tensor
 from shapegrasp.energy.checkpoint import pretrained_path
 from shapegrasp.energy.field import EnergyField, load_energy_model
 from shapegrasp.geometry import quaternion as Q
-from shapegrasp.planners.as_icp import anneal, svgd_direction, svgd_update
+from shapegrasp.planners.as_icp import anneal, anneal_and_refine, svgd_direction
 from shapegrasp.planners.config import EnergyConfig, HybridConfig
-from shapegrasp.planners.icp import History, SGDLoop, evaluate, lift_off_table, run_sgd
+from shapegrasp.planners.icp import History, evaluate, lift_off_table
 from shapegrasp.planners.matching import transform
 from shapegrasp.planners.problem import Problem, problem_for
 from shapegrasp.planners.result import PlanResult
@@ -66,31 +66,22 @@ def plan_hybrid(planning_input, gripper, cfg: HybridConfig, device: torch.device
     pb = problem_for(planning_input, gripper, cfg, device, seed)
     ef = EnergyField(model, pb.object_points, pb.com, pb.gripper, seed)
     timer.lap("setup")
-    total = cfg.iterations
-    ramp = max(cfg.batch_fraction * total, 1.0)
-    frac = lambda k: min(k + 1, ramp) / ramp  # noqa: E731
     hist = History()
-    theta = pb.theta0
-    q0 = pb.theta0[:, 3:].clone()
     first = 0 if cfg.energy_iterations is None else max(cfg.svgd_iterations - cfg.energy_iterations, 0)
     t_energy = 0.0
-    for k in range(cfg.svgd_iterations):
-        step = evaluate(pb, theta, frac(k), cfg.w_com, cfg.w_ct, cfg.collision_margin)
-        gamma = anneal(k, total, cfg.anneal_cycles, cfg.anneal_power)
-        extra = None
-        if cfg.energy_weight > 0 and k >= first:
-            s = time.perf_counter()
-            E, gE = ef.energy_and_grad(theta, pb.preshape)
-            t_energy += time.perf_counter() - s
-            # ∇ β log σ(−E) = −β σ(E) ∇E; colliding particles follow the collision gradient alone
-            extra = -cfg.energy_weight * torch.sigmoid(E)[:, None] * gE * (~step.colliding)[:, None].to(gE.dtype)
-            hist.energy.append(float(E.mean()))
-        theta = svgd_update(pb, theta, step.grad, gamma, cfg, q0, dlogp_extra=extra, extra_ratio=cfg.energy_ratio)
-        theta = lift_off_table(pb, theta, step.min_z, cfg.table_clearance, cfg.table_step)
-        hist.loss.append(float(step.loss.mean()))
-        hist.colliding.append(int(step.colliding.sum()))
-        hist.converged.append(0)
-    theta, converged = run_sgd(pb, theta, SGDLoop.of(cfg, cfg.sgd_iterations, cfg.svgd_iterations, frac), hist)
+
+    def energy_pull(k: int, theta: Tensor, step) -> Tensor | None:
+        nonlocal t_energy
+        if cfg.energy_weight <= 0 or k < first:
+            return None
+        s = time.perf_counter()
+        E, gE = ef.energy_and_grad(theta, pb.preshape)
+        t_energy += time.perf_counter() - s
+        hist.energy.append(float(E.mean()))
+        # ∇ β log σ(−E) = −β σ(E) ∇E; colliding particles follow the collision gradient alone
+        return -cfg.energy_weight * torch.sigmoid(E)[:, None] * gE * (~step.colliding)[:, None].to(gE.dtype)
+
+    theta, converged = anneal_and_refine(pb, cfg, hist, energy_pull, cfg.energy_ratio)
     timer.lap("optimise")
 
     def rerank(th: Tensor, order: Tensor, score: Tensor) -> tuple[Tensor, Tensor, Tensor]:
