@@ -277,18 +277,13 @@ def perturb_poses(poses: np.ndarray, tcp_local: np.ndarray, translation: float, 
     import torch
 
     from shapegrasp.geometry import quaternion as Q
+    from shapegrasp.pipelines.dataset import move_about_tcp
 
     K = len(poses)
-    t = torch.as_tensor(poses[:, :3], dtype=torch.float64)
-    q = torch.as_tensor(poses[:, 3:], dtype=torch.float64)
-    c = torch.as_tensor(tcp_local, dtype=torch.float64)
-    tcp = t + Q.rotate(q, c)
     axis = torch.as_tensor(rng.normal(size=(K, 3)), dtype=torch.float64)
-    axis = axis / axis.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     dq = Q.from_axis_angle(axis, torch.as_tensor(rng.uniform(0.0, rotation, K), dtype=torch.float64))
-    q2 = Q.normalize(Q.multiply(q, dq))  # a turn in the grasp's own frame
-    tcp2 = tcp + Q.rotate(q, torch.as_tensor(rng.uniform(-translation, translation, (K, 3)), dtype=torch.float64))
-    return torch.cat([tcp2 - Q.rotate(q2, c), q2], dim=-1).numpy()
+    dt = rng.uniform(-translation, translation, (K, 3))
+    return move_about_tcp(np.asarray(poses, np.float64), np.asarray(tcp_local, np.float64), dt, dq, grasp_frame=True)
 
 
 def _empty_grasps() -> dict[str, Any]:

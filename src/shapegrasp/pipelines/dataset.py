@@ -122,21 +122,31 @@ class Pairs:
         return len(self.view)
 
 
+def move_about_tcp(poses: np.ndarray, tcp: np.ndarray, dt: np.ndarray, dq, grasp_frame: bool = False) -> np.ndarray:
+    """Flange poses ``(K, 7)`` whose TCPs (``tcp (K, 3)``: offsets in the flange frame) move by
+    ``dt (K, 3)`` and turn by the unit quaternions ``dq (K, 4)`` about themselves — in the object
+    frame, or with ``grasp_frame`` in each grasp's own frame."""
+    q = torch.as_tensor(poses[:, 3:])
+    c = torch.as_tensor(tcp)
+    tcp_world = poses[:, :3] + Q.rotate(q, c).numpy()
+    if grasp_frame:
+        q_new = Q.normalize(Q.multiply(q, dq))
+        dt = Q.rotate(q, torch.as_tensor(dt)).numpy()
+    else:
+        q_new = Q.normalize(Q.multiply(dq, q))
+    flange = (tcp_world + dt) - Q.rotate(q_new, c).numpy()
+    return np.concatenate([flange, q_new.numpy()], axis=1)
+
+
 def _perturb(poses: np.ndarray, tcp: np.ndarray, cfg: PairConfig, rng: np.random.Generator) -> np.ndarray:
     """Flange poses perturbed about their TCP: uniform translation box and rotation ball."""
     n = len(poses)
-    q = torch.as_tensor(poses[:, 3:])
-    tcp_world = poses[:, :3] + Q.rotate(q, torch.as_tensor(tcp)).numpy()
     dt = rng.uniform(-cfg.local_translation, cfg.local_translation, (n, 3))
     axis = rng.normal(size=(n, 3))
     ang = np.radians(cfg.local_rotation_deg) * rng.uniform(-1.0, 1.0, n)
     small = (np.linalg.norm(dt, axis=1) < cfg.min_offset) & (np.abs(ang) < np.radians(10.0))
     dt[small] *= cfg.min_offset / np.maximum(np.linalg.norm(dt[small], axis=1, keepdims=True), 1e-9)
-    dq = Q.from_axis_angle(torch.as_tensor(axis), torch.as_tensor(ang))
-    q_new = Q.normalize(Q.multiply(dq, q))
-    tcp_new = tcp_world + dt
-    flange = tcp_new - Q.rotate(q_new, torch.as_tensor(tcp)).numpy()
-    return np.concatenate([flange, q_new.numpy()], axis=1)
+    return move_about_tcp(poses, tcp, dt, Q.from_axis_angle(torch.as_tensor(axis), torch.as_tensor(ang)))
 
 
 def make_pairs(views: list[View], tcps: np.ndarray, cfg: PairConfig, seed: int = 0) -> Pairs:
