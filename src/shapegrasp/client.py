@@ -112,6 +112,7 @@ class Client:
         warm_start=None,
         depth: np.ndarray | None = None,
         intrinsics: dict[str, Any] | Any | None = None,
+        target=None,
     ):
         """Plan grasps on the server; returns a :class:`~shapegrasp.planners.result.PlanResult`.
 
@@ -119,7 +120,8 @@ class Client:
         (float metres, or uint16 in units of the intrinsics' ``depth_scale``, default 1 mm) with
         its ``intrinsics`` (a dict or a :class:`~shapegrasp.io.depth.PinholeIntrinsics`). The
         other options are those of ``shapegrasp plan``. ``warm_start``: a result this server
-        returned (or its ``plan_id``): re-plan from its particles.
+        returned (or its ``plan_id``): re-plan from its particles. ``target``: a point ``(3,)``
+        on or near the object to grasp in a cluttered scene (the others become obstacles).
         """
         from shapegrasp.planners.result import PlanResult
 
@@ -135,6 +137,8 @@ class Client:
             prep["voxel"] = float(voxel)
         if crop is not None:
             prep["crop"] = [float(v) for v in np.asarray(crop, dtype=np.float64).reshape(6)]
+        if target is not None:
+            prep["target"] = [float(v) for v in np.asarray(target, dtype=np.float64).reshape(3)]
         header: dict[str, Any] = {
             "op": "plan",
             "gripper": gripper,

@@ -204,3 +204,53 @@ def test_broken_objects_are_skipped_and_reported(tmp_path):
     assert s["trials"] == 1 and set(s["per_object"]) == {"cube"}
     assert str(bad) in s["meta"]["skipped_objects"]
     assert "skipped" in (tmp_path / "out" / "summary.md").read_text()
+
+
+# --- cluttered tables --------------------------------------------------------------------------
+
+
+def test_clutter_eval_writes_records_with_targets_and_resumes(tmp_path):
+    from shapegrasp.pipelines.eval import clutter_scenes
+
+    cfg = _cfg(
+        objects="cube,lego,random_urdfs/601",
+        scene="clutter",
+        clutter=2,
+        view="partial",
+        trials=1,
+        yaws=(0.0,),
+        elevations=(50.0,),
+    )
+    scenes = clutter_scenes(cfg, ["cube", "lego", "random_urdfs/601"])
+    assert len(scenes) == 2 and all(len(s) == 2 and len(set(s)) == 2 for s in scenes)  # the last one topped up
+    s = run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
+    recs = read_records(tmp_path / "trials.jsonl")
+    assert len(recs) == 4 and {(r["scene"], r["target"]) for r in recs} == {(0, 0), (0, 1), (1, 0), (1, 1)}
+    for r in recs:
+        assert r["object"] == r["scene_objects"][r["target"]]
+        assert r["failure"] in (None, "collision with neighbour", "empty close", "slip on lift", "drop on shake", "collision on approach")
+        assert len(r["target_point"]) == 3 and r["n_object_points"] > 0 and r["n_scene_object_points"] >= r["n_object_points"]
+        assert "neighbour_shift" in r and "neighbour_moved" in r and "layout_seed" in r
+    assert s["clutter"]["trials"] == 4 and s["clutter"]["scenes"] == 2
+    assert "Cluttered tables" in (tmp_path / "summary.md").read_text()
+    # the run identity holds the scene settings: a single-object rerun into the same folder is refused
+    with pytest.raises(ConfigError, match="scene"):
+        run_eval(
+            _cfg(objects="cube,lego,random_urdfs/601", view="partial", trials=1, yaws=(0.0,), elevations=(50.0,)),
+            tmp_path,
+            planner=TopDownPlanner(),
+            workers=1,
+            progress=False,
+        )
+    # resumed: nothing repeated, identical records
+    run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
+    assert len(read_records(tmp_path / "trials.jsonl")) == 4
+
+
+def test_clutter_settings_are_validated():
+    with pytest.raises(ConfigError):
+        _cfg(scene="clutter", clutter=7, view="partial")
+    with pytest.raises(ConfigError):
+        _cfg(scene="clutter", view="full")
+    with pytest.raises(ConfigError):
+        _cfg(scene="cluttered")

@@ -198,3 +198,18 @@ def test_serve_command_answers_and_stops_on_interrupt(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_a_target_point_picks_the_object_over_the_server(server):
+    from tests.io.clutter_scenes import VIEWPOINT, clutter_scene
+
+    boxes = [((0.0, 0.0, 0.05), (0.06, 0.04, 0.10)), ((0.0, 0.14, 0.03), (0.05, 0.05, 0.06))]
+    pts, _ = clutter_scene(boxes, n_table=6000)
+    with Client(f"localhost:{server.port}") as c:
+        for k, (centre, size) in enumerate(boxes):
+            target = np.asarray(centre) + [0.0, 0.0, size[2] / 2]
+            res = c.plan(pts, method="antipodal", table="z0", viewpoint=VIEWPOINT, target=target)
+            tcp = res.grasps[0].tcp
+            assert int(np.argmin([np.linalg.norm(tcp - np.asarray(c0)) for c0, _ in boxes])) == k
+        with pytest.raises(ServerError, match="no object point within 5 cm"):
+            c.plan(pts, method="antipodal", table="z0", viewpoint=VIEWPOINT, target=[0.25, -0.25, 0.05])

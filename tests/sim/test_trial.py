@@ -142,7 +142,14 @@ def test_an_exploding_simulation_is_a_failure_not_a_crash(sim_gripper):
 
 
 def test_failure_reasons_and_config_validation():
-    assert FAILURE_REASONS == ("collision on approach", "empty close", "slip on lift", "drop on shake", "unstable simulation")
+    assert FAILURE_REASONS == (
+        "collision on approach",
+        "empty close",
+        "slip on lift",
+        "drop on shake",
+        "unstable simulation",
+        "collision with neighbour",
+    )
     assert TrialConfig().total_time == pytest.approx(0.9 + 0.1 + 0.5 + 0.3 + 0.8 + 5.0 + 2.0)
     with pytest.raises(ConfigError):
         TrialConfig(approach_time=0.0)

@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 
 from shapegrasp.cli.common import add_device, resolve_device
-from shapegrasp.cli.sim_cmd import _float_list
+from shapegrasp.cli.sim_cmd import _float_list, add_scene_options, scene_settings
 from shapegrasp.errors import ConfigError
 
 
@@ -62,6 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--save-views", action="store_true", help="also save each trial's cloud (OUT/<method>/views/*.npz)")
     c.add_argument("--save-plans", action="store_true", help="also save each trial's grasps (OUT/<method>/plans/*.json)")
     c.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_scene_options(c)
     add_device(c)
     c.set_defaults(func=cmd_compare)
 
@@ -96,6 +97,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         rescale=args.rescale,
         device=args.device,
         execute_top=args.execute_top,
+        **scene_settings(args),
     )
     c = run_compare(
         base,

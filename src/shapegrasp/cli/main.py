@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "shapegrasp.cli.sim_cmd",
     "shapegrasp.cli.energy_cmd",
     "shapegrasp.cli.compare_cmd",
+    "shapegrasp.cli.clear_cmd",
     "shapegrasp.cli.serve_cmd",
     "shapegrasp.cli.view_cmd",
 )

@@ -43,8 +43,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--refine", metavar="GRASPS_JSON", help="refine these grasps (another planner's) by shape matching instead of planning from scratch"
     )
+    p.add_argument(
+        "--target",
+        nargs=3,
+        type=float,
+        metavar=("X", "Y", "Z"),
+        help="plan for the object under this point (m, cloud frame) in a cluttered scene",
+    )
+    p.add_argument(
+        "--mask",
+        help="instance labels: a label image aligned with the depth image (8/16-bit PNG or .npy), or one integer per point of the cloud (.npy or text)",
+    )
+    p.add_argument("--label", type=int, help="with --mask: the label of the object to grasp")
+    p.add_argument(
+        "--all", action="store_true", help="plan for every object on the table (every label but 0 with --mask); --out is then a directory"
+    )
     add_device(p)
-    p.add_argument("--out", required=True, help="output grasps JSON")
+    p.add_argument("--out", required=True, help="output grasps JSON (with --all: a directory of one JSON per object and objects.json)")
     p.add_argument("--png", help="also draw the cloud and the top grasps from three views")
     p.add_argument("--top", type=int, default=5, help="grasps drawn in the picture (default 5)")
     p.set_defaults(func=cmd_plan)
@@ -79,10 +94,39 @@ def load_input_cloud(args) -> tuple[np.ndarray, np.ndarray | None]:
     return read_cloud(args.cloud, units=args.units), None
 
 
+def _selection(args) -> None:
+    """One-line errors for contradictory object choices, before anything is read."""
+    if args.target is not None and (args.mask or args.all):
+        raise ConfigError("--target picks one object; it does not go with --mask or --all")
+    if args.mask and args.label is None and not args.all:
+        raise ConfigError("--mask needs --label K (the object to grasp) or --all (every labelled object)")
+    if args.label is not None and not args.mask:
+        raise ConfigError("--label needs --mask (the label image or per-point labels)")
+    if args.all and args.label is not None:
+        raise ConfigError("--all plans every labelled object; drop --label")
+    if args.all and args.refine:
+        raise ConfigError("--refine applies to one object; it does not go with --all")
+
+
+def load_labels(args, n_points: int):
+    """The per-point labels of ``--mask`` (None without it)."""
+    if not args.mask:
+        return None
+    if args.intrinsics:
+        from shapegrasp.io.depth import PinholeIntrinsics, read_depth_labels
+
+        return read_depth_labels(args.cloud, PinholeIntrinsics.from_json(args.intrinsics), args.mask)
+    from shapegrasp.io.clouds import read_labels
+
+    return read_labels(args.mask, n_points)
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     # The input is read first: a missing or malformed file is answered before torch and MuJoCo load.
+    _selection(args)
     t0 = time.perf_counter()
     points, camera = load_input_cloud(args)
+    labels = load_labels(args, len(points))
     t_read = time.perf_counter() - t0
 
     from shapegrasp.grippers import load_gripper
@@ -95,8 +139,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     viewpoint = np.asarray(args.viewpoint) if args.viewpoint else camera
     crop = (np.asarray(args.crop[:3]), np.asarray(args.crop[3:])) if args.crop else None
-    inp = prepare(points, table=_table_arg(args.table), voxel=args.voxel, crop=crop, viewpoint=viewpoint, seed=args.seed)
-    t_prep = t_read + time.perf_counter() - t0
+    table = _table_arg(args.table)
     config = load_config(args.method, args.config) if args.config else None
     if args.init:
         import dataclasses
@@ -107,6 +150,23 @@ def cmd_plan(args: argparse.Namespace) -> int:
         if not hasattr(config, "init"):
             raise ConfigError(f"--init applies to sgd-icp, as-icp and hybrid, not {args.method}")
         config = dataclasses.replace(config, init=dataclasses.replace(config.init, method=args.init))
+    if args.all:
+        from shapegrasp.io.prepare import prepare_objects
+
+        inputs = prepare_objects(points, table=table, voxel=args.voxel, crop=crop, viewpoint=viewpoint, seed=args.seed, labels=labels)
+        return _plan_all(args, inputs, gripper, config, device, time.perf_counter() - t0 + t_read)
+    inp = prepare(
+        points,
+        table=table,
+        voxel=args.voxel,
+        crop=crop,
+        viewpoint=viewpoint,
+        seed=args.seed,
+        target=args.target,
+        labels=labels,
+        label=args.label if labels is not None else None,
+    )
+    t_prep = t_read + time.perf_counter() - t0
     seeds = None
     if args.refine:
         from shapegrasp.planners.result import PlanResult
@@ -150,6 +210,59 @@ def cmd_plan(args: argparse.Namespace) -> int:
             table=table,
             top=args.top,
             title=f"{result.method} on {Path(args.cloud).name} ({gripper.name})",
+        )
+        print(f"wrote {args.png}")
+    return 0
+
+
+def _plan_all(args, inputs, gripper, config, device, t_prep: float) -> int:
+    """``--all``: one plan per object into the ``--out`` directory, an index, and one picture."""
+    import json
+
+    from shapegrasp.planners import plan
+
+    out = Path(args.out)
+    if out.suffix.lower() == ".json":
+        raise ConfigError(f"with --all, --out is a directory (one JSON per object), not {out.name}")
+    out.mkdir(parents=True, exist_ok=True)
+    index, results = [], []
+    for k, inp in enumerate(inputs):
+        result = plan(inp, gripper, method=args.method, config=config, device=device, seed=args.seed, check_fit=not args.no_fit_check)
+        result.timing = {"prepare": t_prep / len(inputs), **result.timing}
+        result.stats.extra["input_file"] = str(args.cloud)
+        name = f"object_{k:02d}.json"
+        result.save(out / name)
+        results.append((inp, result))
+        centroid = inp.to_cloud(inp.com[None])[0]
+        best = result.best
+        index.append(
+            {
+                "file": name,
+                "centroid": [round(float(v), 6) for v in centroid],
+                "object_points": len(inp.object_points),
+                "obstacle_points": 0 if inp.obstacle_points is None else len(inp.obstacle_points),
+                "grasps": len(result.grasps),
+                "best_score": None if best is None else float(best.score),
+            }
+        )
+        print(
+            f"object {k}: {len(inp.object_points)} points at ({', '.join(f'{v:.3f}' for v in centroid)}), "
+            f"{len(result.grasps)} grasps in {result.timing.get('total', 0.0):.3f} s"
+        )
+    (out / "objects.json").write_text(json.dumps({"method": args.method, "gripper": gripper.name, "objects": index}, indent=2))
+    print(f"wrote {len(inputs)} plans and {out / 'objects.json'}")
+    if args.png:
+        from shapegrasp.reports import plots as viz
+
+        clouds = np.concatenate([inp.to_cloud(inp.object_points) for inp, _ in results])
+        best = [r.best for _, r in results if r.best is not None]
+        viz.draw_grasps(
+            clouds,
+            best,
+            gripper,
+            args.png,
+            top=len(best),
+            title=f"{args.method} on {Path(args.cloud).name}: the best grasp of each of {len(inputs)} objects",
         )
         print(f"wrote {args.png}")
     return 0

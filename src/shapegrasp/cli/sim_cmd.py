@@ -24,6 +24,35 @@ def _float_list(text: str) -> tuple[float, ...]:
     return vals
 
 
+SENSORS = ("realistic", "simple", "ideal")  # shapegrasp.sim.camera.SENSORS (not imported here: it loads MuJoCo)
+
+
+def add_scene_options(p: argparse.ArgumentParser) -> None:
+    """``--scene``, ``--clutter``, ``--clutter-area`` and ``--sensor`` (eval and compare)."""
+    p.add_argument(
+        "--scene",
+        choices=("single", "clutter"),
+        default="single",
+        help="one object on the table, or cluttered tables of --clutter objects, each the target in turn (default single)",
+    )
+    p.add_argument("--clutter", type=int, default=4, metavar="N", help="objects per clutter scene, 2..6 (default 4)")
+    p.add_argument("--clutter-area", type=float, default=0.40, metavar="M", help="side of the clutter area, m (default 0.40)")
+    p.add_argument(
+        "--sensor",
+        choices=SENSORS,
+        default="realistic",
+        help="depth sensor model: realistic (noise, dropout, edge dropout, flying pixels), simple (noise and dropout: "
+        "the model of earlier runs), ideal (exact) (default realistic)",
+    )
+
+
+def scene_settings(args: argparse.Namespace) -> dict:
+    """The EvalConfig fields of :func:`add_scene_options`."""
+    from shapegrasp.sim.camera import CameraConfig
+
+    return {"scene": args.scene, "clutter": args.clutter, "clutter_area": args.clutter_area, "camera": CameraConfig(sensor=args.sensor)}
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     from shapegrasp.data.splits import ALL_SPLITS
 
@@ -77,6 +106,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--save-views", action="store_true", help="also save each trial's cloud (views/*.npz)")
     v.add_argument("--save-plans", action="store_true", help="also save each trial's grasps (plans/*.json, for execute)")
     v.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_scene_options(v)
     add_device(v)
     v.set_defaults(func=cmd_eval)
 
@@ -256,6 +286,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         rescale=args.rescale,
         device=args.device,
         execute_top=args.execute_top,
+        **scene_settings(args),
     )
     s = run_eval(
         cfg,
@@ -273,6 +304,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
         f">=0.1 {t['>=0.1']:.3f}  >=0.5 {t['>=0.5']:.3f}  >=0.9 {t['>=0.9']:.3f}"
     )
     print("failures: " + ", ".join(f"{k} {v}" for k, v in sorted(s["failures"].items(), key=lambda kv: -kv[1])))
+    if s.get("clutter"):
+        cl = s["clutter"]
+        print(
+            f"clutter: {cl['scenes']} scenes, neighbour collisions {cl['neighbour_collisions']}, neighbours pushed {cl['neighbour_moved']}"
+        )
     if s.get("ranking"):
         rk = s["ranking"]
         best = rk[f"best_of_top{rk['k']}"]

@@ -35,6 +35,7 @@ __all__ = [
     "CLOUD_SUFFIXES",
     "read_cloud",
     "write_cloud",
+    "read_labels",
     "validate_cloud",
     "units_scale",
 ]
@@ -137,6 +138,30 @@ def read_cloud(path: str | Path, units: str = "m", validate: bool = True) -> np.
     if validate:
         points = validate_cloud(points, what=str(path))
     return points
+
+
+def read_labels(path: str | Path, n_points: int) -> np.ndarray:
+    """Per-point integer labels ``(n_points,)`` from a ``.npy`` array or a text file (one integer
+    per line), aligned with a cloud of ``n_points`` points in its file order."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(f"{path}: no such file")
+    if path.suffix.lower() == ".npy":
+        try:
+            labels = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as e:
+            raise _fail(path, f"not a valid .npy file ({e})".replace("\n", " ")) from None
+    else:
+        try:
+            labels = np.loadtxt(path, dtype=np.int64, ndmin=1, comments="#")
+        except ValueError:
+            raise _fail(path, "labels must be one integer per line") from None
+    labels = np.asarray(labels)
+    if labels.dtype.kind not in "iub" or labels.ndim != 1:
+        raise _fail(path, f"labels must be a 1-D integer array, got {labels.dtype} {labels.shape}")
+    if len(labels) != n_points:
+        raise _fail(path, f"{len(labels)} labels for a cloud of {n_points} points; they must match point for point")
+    return labels.astype(np.int64)
 
 
 def _fail(path: Path, msg: str) -> InputFileError:

@@ -30,6 +30,9 @@ __all__ = [
     "read_depth",
     "read_depth_image",
     "write_depth",
+    "valid_pixels",
+    "read_label_image",
+    "read_depth_labels",
 ]
 
 DEPTH_SUFFIXES = (".png", ".npy")
@@ -157,15 +160,57 @@ def depth_to_cloud(depth: np.ndarray, intrinsics: PinholeIntrinsics, max_depth: 
         raise CloudError(
             f"depth image is {depth.shape[1]}x{depth.shape[0]} (WxH) but the intrinsics say {intrinsics.width}x{intrinsics.height}"
         )
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(depth) & (depth > 0)  # (H, W)
-        if max_depth is not None:
-            valid &= depth <= max_depth
+    valid = valid_pixels(depth, max_depth)  # (H, W)
     v, u = np.nonzero(valid)  # rows, columns of valid pixels, (N,) each
     z = depth[v, u]
     x = (u - intrinsics.cx) * z / intrinsics.fx
     y = (v - intrinsics.cy) * z / intrinsics.fy
     return np.stack([x, y, z], axis=-1)  # (N, 3)
+
+
+def valid_pixels(depth: np.ndarray, max_depth: float | None = None) -> np.ndarray:
+    """Mask ``(H, W)`` of the pixels of a depth image that have a return: the pixels that
+    :func:`depth_to_cloud` turns into points, in its (row-major) order."""
+    depth = np.asarray(depth, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(depth) & (depth > 0)
+        if max_depth is not None:
+            valid &= depth <= max_depth
+    return valid
+
+
+def read_label_image(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
+    """An instance-label image ``(H, W)`` of integers (a single-channel 8- or 16-bit PNG, or a
+    ``.npy`` integer array) that must match a depth image of ``shape`` pixel for pixel."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(f"{path}: no such file")
+    suffix = path.suffix.lower()
+    if suffix == ".png":
+        from PIL import Image, UnidentifiedImageError
+
+        try:
+            with Image.open(path) as im:
+                mode = im.mode
+                raw = np.asarray(im)
+        except (UnidentifiedImageError, OSError, SyntaxError) as e:
+            raise InputFileError(f"{path}: not a readable PNG ({e})".replace("\n", " ")) from None
+        if raw.ndim != 2 or mode not in ("L", "P", "I;16", "I;16B", "I;16L", "I;16N", "I"):
+            raise InputFileError(f"{path}: a label image must be a single-channel 8- or 16-bit PNG (got mode {mode})")
+    elif suffix == ".npy":
+        try:
+            raw = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as e:
+            raise InputFileError(f"{path}: not a valid .npy file ({e})".replace("\n", " ")) from None
+        if not isinstance(raw, np.ndarray) or raw.dtype.kind not in "iub" or raw.ndim != 2:
+            raise InputFileError(
+                f"{path}: a label image must be an integer (H, W) array, got {getattr(raw, 'dtype', '?')} {getattr(raw, 'shape', None)}"
+            )
+    else:
+        raise InputFileError(f"{path}: unknown label-image format {suffix!r}; use a .png or a .npy")
+    if raw.shape != tuple(shape):
+        raise InputFileError(f"{path}: label image is {raw.shape[1]}x{raw.shape[0]} (WxH) but the depth image is {shape[1]}x{shape[0]}")
+    return raw.astype(np.int64)
 
 
 def read_depth_image(path: str | Path, depth_scale: float | None = None) -> np.ndarray:
@@ -212,6 +257,15 @@ def read_depth(depth_path: str | Path, intrinsics_path: str | Path | PinholeIntr
         src = intrinsics_path if not isinstance(intrinsics_path, PinholeIntrinsics) else "the intrinsics"
         raise InputFileError(f"{depth_path}: image is {depth.shape[1]}x{depth.shape[0]} (WxH) but {src} says {intr.width}x{intr.height}")
     return cloud_from_depth(depth, intr, max_depth=max_depth)
+
+
+def read_depth_labels(
+    depth_path: str | Path, intrinsics: PinholeIntrinsics, labels_path: str | Path, max_depth: float | None = None
+) -> np.ndarray:
+    """The label ``(N,)`` of every point :func:`read_depth` makes of ``depth_path``, read from a
+    label image aligned with it pixel for pixel."""
+    depth = read_depth_image(depth_path, intrinsics.depth_scale)
+    return read_label_image(labels_path, depth.shape)[valid_pixels(depth, max_depth)]
 
 
 def cloud_from_depth(depth: np.ndarray, intrinsics: PinholeIntrinsics, max_depth: float | None = None) -> np.ndarray:

@@ -18,20 +18,26 @@ import torch
 from shapegrasp.errors import CloudError, ConfigError
 from shapegrasp.geometry import quaternion as quat
 from shapegrasp.geometry.sampling import fibonacci_sphere
-from shapegrasp.geometry.table import plane_basis, split_table
+from shapegrasp.geometry.segment import components, link_pairs, remove_statistical_outliers, segment_objects
+from shapegrasp.geometry.table import largest_cluster_near, plane_basis, split_table
 from shapegrasp.io.clouds import validate_cloud
 
 __all__ = [
     "PlanningInput",
     "prepare",
+    "prepare_objects",
     "fast_voxel_downsample",
     "narrowest_width",
     "MIN_OBJECT_POINTS",
     "TABLE_MARGIN",
+    "TARGET_RADIUS",
 ]
 
 MIN_OBJECT_POINTS = 16  # fewest voxel-downsampled object points worth planning on
 TABLE_MARGIN = 0.15  # metres: C always keeps the table this far around the object's footprint
+OUTLIER_DISTANCE = 3.0  # voxels: a point whose nearest neighbours lie this far on average may be a stray return
+OBSTACLE_HEIGHT = 0.01  # metres: things on the table lower than this are not obstacles (table noise, a sheet of paper)
+TARGET_RADIUS = 0.05  # metres: a target point selects an object with a point at most this far from it
 _WIDTH_DIRECTIONS = fibonacci_sphere(64, dtype=torch.float64).numpy()  # (64, 3)
 
 
@@ -52,6 +58,8 @@ class PlanningInput:
         points_cloud: ``(K, 3)`` the input points after validation and the crop, cloud frame (not
             downsampled; for planners that look at the raw cloud, such as the harness's
             top-down heuristic).
+        obstacle_points: ``(K, 3)`` planning frame: the other things on the table near the object
+            (already in C, at the end).
     """
 
     object_points: np.ndarray
@@ -64,6 +72,7 @@ class PlanningInput:
     n_input: int
     narrowest_width: float
     points_cloud: np.ndarray | None = None
+    obstacle_points: np.ndarray | None = None
 
     def to_cloud(self, points_plan: np.ndarray) -> np.ndarray:
         """Map ``(N, 3)`` planning-frame points into the input cloud's frame."""
@@ -71,7 +80,7 @@ class PlanningInput:
         return np.asarray(points_plan, dtype=np.float64) @ R.T + self.T_cloud_plan[:3]
 
 
-def fast_voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
+def fast_voxel_downsample(points: np.ndarray, voxel: float, return_inverse: bool = False):
     """Average the points of each cubic voxel of edge ``voxel`` (same voxels and order as
     :func:`shapegrasp.geometry.cloud.voxel_downsample`), packing the voxel index into one int64
     so that a million points sort in a fraction of a second.
@@ -80,11 +89,13 @@ def fast_voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
         points: ``(N, 3)`` metres.
         voxel: edge length in metres.
 
+        return_inverse: also return the voxel ``(N,)`` of every input point.
+
     Returns:
-        ``(M, 3)`` voxel centroids, sorted by voxel index (x slowest).
+        ``(M, 3)`` voxel centroids, sorted by voxel index (x slowest) (and the inverse).
     """
     if len(points) == 0:
-        return np.zeros((0, 3))
+        return (np.zeros((0, 3)), np.zeros(0, dtype=np.int64)) if return_inverse else np.zeros((0, 3))
     ijk = np.floor(points / voxel).astype(np.int64)  # (N, 3)
     ijk -= ijk.min(axis=0)
     dims = ijk.max(axis=0) + 1  # (3,)
@@ -93,7 +104,8 @@ def fast_voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]  # (N,)
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     out = np.stack([np.bincount(inverse, weights=points[:, k], minlength=len(counts)) for k in range(3)], axis=1)
-    return out / counts[:, None]  # (M, 3)
+    out /= counts[:, None]  # (M, 3)
+    return (out, inverse.reshape(-1)) if return_inverse else out
 
 
 def narrowest_width(points: np.ndarray) -> float:
@@ -183,52 +195,54 @@ def _build_scene(obj: np.ndarray, table: np.ndarray, max_points: int, voxel: flo
     return np.concatenate([obj_c, near, far], axis=0)
 
 
-def prepare(
-    points: np.ndarray,
-    table: str | tuple = "auto",
-    voxel: float = 0.005,
-    crop: tuple | None = None,
-    max_scene_points: int = 1900,
-    viewpoint=None,
-    seed: int = 0,
-    cluster_radius: float | None = 0.02,
-) -> PlanningInput:
-    """Turn a user cloud into the planners' inputs.
+@dataclass
+class _Scan:
+    """The stages every selection shares: the validated, cropped cloud, its table and its voxels."""
 
-    Args:
-        points: ``(N, 3)`` cloud in metres, in its own ("cloud") frame.
-        table: ``"auto"`` (detect the table by RANSAC; none found means no table), ``"z0"`` (the
-            cloud is z-up with the table top at z = 0, as the simulator renders it: points with
-            z <= 5 mm are table), ``"none"`` (a full object cloud, no table), or a plane
-            ``(normal (3,), d)`` with ``normal · p = d`` on the table top.
-        voxel: voxel edge in metres for R (thesis Table 4.1: 0.005).
-        crop: optional box ``(lo (3,), hi (3,))`` in the cloud frame; points outside are dropped.
-        max_scene_points: most points in C (thesis: 1100 to 1900).
-        viewpoint: optional sensor position ``(3,)`` in the cloud frame (for a depth image, the
-            camera's optical centre: ``PinholeIntrinsics.viewpoint``).
-        seed: seed for RANSAC and the random subsampling of C; same seed, same result.
-        cluster_radius: with a table, keep only the connected part of what stands on it nearest
-            the scene centre (links up to this many metres); None keeps everything above it.
+    pts_in: np.ndarray  # (K, 3) cloud frame, after the crop
+    n_input: int
+    plane: tuple[np.ndarray, float] | None
+    basis: np.ndarray | None  # (3, 3) table frame axes (columns), cloud frame
+    foot: np.ndarray | None  # (3,) table frame origin, cloud frame
+    R0: np.ndarray | None  # (3, 3) rotation of the table frame, cloud frame
+    vox: np.ndarray  # (V, 3) voxel centroids, table frame (or cloud frame without a table)
+    above: np.ndarray  # (V,) bool: stands on the table (every voxel without a table)
+    table: np.ndarray  # (V,) bool: table top
+    vox_labels: np.ndarray | None  # (V,) majority label of each voxel's points
+    viewpoint: np.ndarray | None  # (3,) sensor, the voxels' frame
+    viewpoint_cloud: np.ndarray | None  # (3,) sensor, cloud frame
+    voxel: float = 0.005
 
-    Returns:
-        A :class:`PlanningInput`.
 
-    Raises:
-        CloudError: an unusable cloud, or too few object points after cropping and the split.
-        ConfigError: an unknown ``table`` mode or a bad parameter.
-    """
+def _voxel_labels(inverse: np.ndarray, labels: np.ndarray, n_voxels: int) -> np.ndarray:
+    """The most common of ``labels (N,)`` among the points of each voxel (ties: the smaller label)."""
+    values, lab = np.unique(labels, return_inverse=True)
+    key = inverse.astype(np.int64) * len(values) + lab.reshape(-1)
+    pairs, counts = np.unique(key, return_counts=True)
+    vox, lab_of = pairs // len(values), pairs % len(values)
+    order = np.lexsort((lab_of, -counts, vox))  # by voxel, most points first
+    first = order[np.r_[True, vox[order][1:] != vox[order][:-1]]]
+    out = np.empty(n_voxels, dtype=values.dtype)
+    out[vox[first]] = values[lab_of[first]]
+    return out
+
+
+def _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels) -> _Scan:
     if not voxel > 0:
         raise ConfigError(f"voxel must be positive (got {voxel})")
-    if max_scene_points < 1:
-        raise ConfigError(f"max_scene_points must be positive (got {max_scene_points})")
     pts = validate_cloud(points)  # (N, 3)
     n_input = len(pts)
-    rng = np.random.default_rng(seed)
     vp = None if viewpoint is None else np.asarray(viewpoint, dtype=np.float64).reshape(3)
+    if labels is not None:
+        labels = np.asarray(labels)
+        if labels.ndim != 1 or len(labels) != n_input or labels.dtype.kind not in "iub":
+            raise CloudError(f"labels must be one integer per point ({n_input}), got an array of shape {labels.shape} ({labels.dtype})")
 
     if crop is not None:
         lo, hi = (np.asarray(c, dtype=np.float64).reshape(3) for c in crop)
-        pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
+        inside = np.all((pts >= lo) & (pts <= hi), axis=1)
+        pts = pts[inside]
+        labels = None if labels is None else labels[inside]
         if len(pts) < MIN_OBJECT_POINTS:
             raise CloudError(f"the crop box keeps only {len(pts)} of {n_input} points; check its bounds (metres, cloud frame)")
 
@@ -261,48 +275,245 @@ def prepare(
         plane = (normal, d)
 
     if plane is None:
-        obj_plan = fast_voxel_downsample(pts, voxel)
-        table_plan = obj_plan[:0]
+        vox, inverse = fast_voxel_downsample(pts, voxel, return_inverse=True)
+        n = len(vox)
+        return _Scan(
+            pts_in, n_input, None, None, None, None, vox, np.ones(n, bool), np.zeros(n, bool),
+            None if labels is None else _voxel_labels(inverse, labels, n), vp, vp,
+            voxel,
+        )  # fmt: skip
+    # Every point into a table frame (z = height above the table top), then one downsample on a
+    # grid whose cells straddle the table top (z in ±voxel/2): the table's points share one
+    # layer of cells and average out their noise, so a 3 mm card stands clear of it (a grid
+    # with a cell border on the table top splits its noise into two layers ±0.7 mm apart).
+    normal, d = plane
+    basis = plane_basis(normal)  # (3, 3) columns x, y, z (up)
+    foot = pts.mean(axis=0)
+    foot = foot - (foot @ normal - d) * normal
+    _, R0 = _pose_from_frame(basis, foot)
+    local = (pts - foot) @ R0  # (N, 3) table frame
+    local[:, 2] += 0.5 * voxel
+    vox, inverse = fast_voxel_downsample(local, voxel, return_inverse=True)
+    vox[:, 2] -= 0.5 * voxel
+    split = split_table(vox, plane=(np.array([0.0, 0.0, 1.0]), 0.0), orient=False, cluster_radius=None)
+    return _Scan(
+        pts_in, n_input, plane, basis, foot, R0, vox, split.object_mask, split.table_mask,
+        None if labels is None else _voxel_labels(inverse, labels, len(vox)), None if vp is None else (vp - foot) @ R0, vp, voxel,
+    )  # fmt: skip
+
+
+def _nearest_cluster(scan: _Scan, above_idx: np.ndarray, cluster_radius: float) -> np.ndarray:
+    """Mask over ``above_idx`` of the connected part nearest the scene centre (the rule of
+    :func:`~shapegrasp.geometry.table.split_table`): the object when nothing says which."""
+    pts = scan.vox
+    centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    centre[2] = float(np.median(pts[above_idx, 2]))  # at the object's height
+    return largest_cluster_near(pts[above_idx], cluster_radius, centre)
+
+
+def _candidates(scan: _Scan, outliers: bool) -> np.ndarray:
+    """Indices of the voxels that may belong to an object: above the table, stray points removed."""
+    idx = np.flatnonzero(scan.above)
+    if outliers and len(idx):
+        idx = idx[remove_statistical_outliers(scan.vox[idx], min_distance=OUTLIER_DISTANCE * scan.voxel)]
+    return idx
+
+
+def _segments(scan: _Scan, idx: np.ndarray) -> np.ndarray:
+    """Object label of every candidate voxel ``idx``."""
+    return segment_objects(scan.vox[idx], viewpoint=scan.viewpoint, standing=0.01 if scan.plane is not None else None)
+
+
+def _finish(scan: _Scan, obj_idx: np.ndarray, obstacle_idx: np.ndarray, voxel, max_scene_points, max_obstacle_points, rng):
+    """The :class:`PlanningInput` of the object voxels ``obj_idx``, with ``obstacle_idx`` (the other
+    things on the table) in its collision cloud."""
+    obj = scan.vox[obj_idx]
+    obstacles = scan.vox[obstacle_idx]
+    if scan.plane is None:
         T_cloud_plan = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
-        vp_plan = vp
+        obj_plan, table_plan, obst_plan, vp_plan = obj, obj[:0], obstacles, scan.viewpoint
     else:
-        # Every point into a table frame (z = height above the table top), then one downsample on a
-        # grid whose cells straddle the table top (z in ±voxel/2): the table's points share one
-        # layer of cells and average out their noise, so a 3 mm card stands clear of it (a grid
-        # with a cell border on the table top splits its noise into two layers ±0.7 mm apart).
-        normal, d = plane
-        basis = plane_basis(normal)  # (3, 3) columns x, y, z (up)
-        foot = pts.mean(axis=0)
-        foot = foot - (foot @ normal - d) * normal
-        _, R0 = _pose_from_frame(basis, foot)
-        local = (pts - foot) @ R0  # (N, 3) table frame
-        local[:, 2] += 0.5 * voxel
-        vox = fast_voxel_downsample(local, voxel)
-        vox[:, 2] -= 0.5 * voxel
-        split = split_table(vox, plane=(np.array([0.0, 0.0, 1.0]), 0.0), orient=False, cluster_radius=cluster_radius)
-        obj = vox[split.object_mask]
         if len(obj) < MIN_OBJECT_POINTS:
             raise CloudError(f"only {len(obj)} points ({voxel * 1000:g} mm voxels) above the table; is the object cropped out?")
-        # The planning frame: the same axes, its origin under the object's centroid.
+        # The planning frame: the table frame's axes, its origin under the object's centroid.
         shift = np.array([obj[:, 0].mean(), obj[:, 1].mean(), 0.0])
-        origin = foot + R0 @ shift
-        T_cloud_plan, R = _pose_from_frame(basis, origin)
+        origin = scan.foot + scan.R0 @ shift
+        T_cloud_plan, R = _pose_from_frame(scan.basis, origin)
         obj_plan = obj - shift
-        table_plan = vox[split.table_mask] - shift
-        vp_plan = None if vp is None else (vp - origin) @ R
-
+        table_plan = scan.vox[scan.table] - shift
+        obst_plan = obstacles - shift
+        vp_plan = None if scan.viewpoint_cloud is None else (scan.viewpoint_cloud - origin) @ R
     if len(obj_plan) < MIN_OBJECT_POINTS:
         raise CloudError(f"only {len(obj_plan)} object points after downsampling with {voxel} m voxels; use a smaller voxel")
     scene = _build_scene(obj_plan, table_plan, max_scene_points, voxel, rng)
+    near = _near_obstacles(obj_plan, obst_plan, max_obstacle_points, voxel, scan.plane is not None)
+    if len(near):
+        scene = np.concatenate([scene, near])
     return PlanningInput(
         object_points=obj_plan,
         scene_points=scene,
         T_cloud_plan=T_cloud_plan,
-        has_table=plane is not None,
+        has_table=scan.plane is not None,
         com=obj_plan.mean(axis=0),
         viewpoint=vp_plan,
         voxel=float(voxel),
-        n_input=n_input,
+        n_input=scan.n_input,
         narrowest_width=narrowest_width(obj_plan),
-        points_cloud=pts_in,
+        points_cloud=scan.pts_in,
+        obstacle_points=near,
     )
+
+
+def _near_obstacles(obj: np.ndarray, obstacles: np.ndarray, budget: int, voxel: float, has_table: bool) -> np.ndarray:
+    """The obstacle points within :data:`TABLE_MARGIN` of the object's bounding box (what a hand
+    reaching for it can touch), on the finest voxel grid that keeps at most ``budget`` of them."""
+    if len(obstacles) == 0 or budget <= 0:
+        return obstacles[:0]
+    lo, hi = obj.min(axis=0) - TABLE_MARGIN, obj.max(axis=0) + TABLE_MARGIN
+    near = obstacles[np.all((obstacles >= lo) & (obstacles <= hi), axis=1)]
+    if has_table and len(near):
+        # Specks of table noise just above the object/table cut are no obstacle: keep the parts
+        # (linked within 2 cm) that rise above OBSTACLE_HEIGHT.
+        part = components(len(near), link_pairs(near, 0.02))
+        top = np.full(part.max() + 1, -np.inf)
+        np.maximum.at(top, part, near[:, 2])
+        near = near[top[part] > OBSTACLE_HEIGHT]
+    cell = voxel
+    while len(near) > budget:
+        cell *= 1.02 * np.sqrt(len(near) / budget)  # surfaces: count ~ area / cell²
+        near = fast_voxel_downsample(near, cell)
+    return near
+
+
+def prepare(
+    points: np.ndarray,
+    table: str | tuple = "auto",
+    voxel: float = 0.005,
+    crop: tuple | None = None,
+    max_scene_points: int = 1900,
+    viewpoint=None,
+    seed: int = 0,
+    cluster_radius: float | None = 0.02,
+    target=None,
+    labels=None,
+    label: int | None = None,
+    outliers: bool = True,
+    max_obstacle_points: int = 800,
+) -> PlanningInput:
+    """Turn a user cloud into the planners' inputs.
+
+    Which object to plan for: the one under ``target`` (a point on or near it), the points whose
+    ``labels`` equal ``label`` (a segmentation), or else the connected part of what stands on the
+    table nearest the scene centre. Everything else above the table (neighbours, clutter) goes
+    into the collision cloud C as obstacles; :func:`prepare_objects` prepares every object at once.
+
+    Args:
+        points: ``(N, 3)`` cloud in metres, in its own ("cloud") frame.
+        table: ``"auto"`` (detect the table by RANSAC; none found means no table), ``"z0"`` (the
+            cloud is z-up with the table top at z = 0, as the simulator renders it: points with
+            z <= 5 mm are table), ``"none"`` (a full object cloud, no table), or a plane
+            ``(normal (3,), d)`` with ``normal · p = d`` on the table top.
+        voxel: voxel edge in metres for R (thesis Table 4.1: 0.005).
+        crop: optional box ``(lo (3,), hi (3,))`` in the cloud frame; points outside are dropped.
+        max_scene_points: most points of object and table in C (thesis: 1100 to 1900).
+        viewpoint: optional sensor position ``(3,)`` in the cloud frame (for a depth image, the
+            camera's optical centre: ``PinholeIntrinsics.viewpoint``).
+        seed: seed for RANSAC and the random subsampling of C; same seed, same result.
+        cluster_radius: without ``target`` or ``labels``, the object is the connected part of what
+            stands on the table nearest the scene centre (links up to this many metres); None
+            takes everything above it.
+        target: ``(3,)`` a point on or near the object to grasp, cloud frame: the scene is split
+            into objects (:func:`~shapegrasp.geometry.segment.segment_objects`, which also
+            separates objects that touch) and the one nearest this point is planned for.
+        labels: ``(N,)`` integer label per input point (an instance segmentation) ...
+        label: ... and the label of the object to grasp.
+        outliers: drop stray points (statistical outlier removal) above the table first.
+        max_obstacle_points: most obstacle points added to C (those within reach of the object).
+
+    Returns:
+        A :class:`PlanningInput`.
+
+    Raises:
+        CloudError: an unusable cloud, too few object points after cropping and the split, no
+            object near ``target``, or a ``label`` no point carries.
+        ConfigError: an unknown ``table`` mode or a bad parameter.
+    """
+    if max_scene_points < 1:
+        raise ConfigError(f"max_scene_points must be positive (got {max_scene_points})")
+    if (labels is None) != (label is None):
+        raise ConfigError("labels and label go together: the per-point labels and the label of the object to grasp")
+    if target is not None and labels is not None:
+        raise ConfigError("choose the object by target or by labels, not both")
+    if target is not None:
+        target = np.asarray(target, dtype=np.float64).reshape(-1)
+        if target.shape != (3,) or not np.isfinite(target).all():
+            raise ConfigError(f"target must be a finite point (x, y, z) in metres, got {target.tolist()}")
+    rng = np.random.default_rng(seed)
+    scan = _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels)
+    idx = _candidates(scan, outliers)
+    if labels is not None:
+        mine = scan.vox_labels[idx] == label
+        if not mine.any():
+            present = np.unique(scan.vox_labels[idx])
+            shown = ", ".join(str(v) for v in present[:12]) + (" ..." if len(present) > 12 else "")
+            raise CloudError(f"no point above the table has label {label} (labels there: {shown or 'none'})")
+    elif target is not None:
+        seg = _segments(scan, idx)
+        t = target if scan.plane is None else (target - scan.foot) @ scan.R0
+        dist = np.linalg.norm(scan.vox[idx] - t, axis=1)
+        if not len(dist) or dist.min() > TARGET_RADIUS:
+            far = f"the nearest is {dist.min() * 100:.1f} cm away" if len(dist) else "there are none"
+            raise CloudError(
+                f"no object point within {TARGET_RADIUS * 100:g} cm of the target point ({far}); is it in the cloud's frame and metres?"
+            )
+        mine = seg == seg[int(np.argmin(dist))]
+    elif scan.plane is not None and cluster_radius is not None and len(idx) > 1:
+        mine = _nearest_cluster(scan, idx, cluster_radius)
+    else:
+        mine = np.ones(len(idx), dtype=bool)
+    return _finish(scan, idx[mine], idx[~mine], voxel, max_scene_points, max_obstacle_points, rng)
+
+
+def prepare_objects(
+    points: np.ndarray,
+    table: str | tuple = "auto",
+    voxel: float = 0.005,
+    crop: tuple | None = None,
+    max_scene_points: int = 1900,
+    viewpoint=None,
+    seed: int = 0,
+    labels=None,
+    background: int | None = 0,
+    outliers: bool = True,
+    max_obstacle_points: int = 800,
+    min_points: int = MIN_OBJECT_POINTS,
+) -> list[PlanningInput]:
+    """One :class:`PlanningInput` per object on the table, each with the others as obstacles.
+
+    The objects are the segments of :func:`~shapegrasp.geometry.segment.segment_objects` (largest
+    first), or with ``labels`` the points of each label (but ``background``), in increasing label
+    order. Objects of fewer than ``min_points`` voxels are obstacles only. The arguments are those
+    of :func:`prepare`.
+
+    Raises:
+        CloudError: as :func:`prepare`, and when no object has ``min_points`` voxels.
+    """
+    if max_scene_points < 1:
+        raise ConfigError(f"max_scene_points must be positive (got {max_scene_points})")
+    rng = np.random.default_rng(seed)
+    scan = _scan(points, table, voxel, crop, viewpoint, rng, None, labels)
+    idx = _candidates(scan, outliers)
+    if labels is not None:
+        seg = scan.vox_labels[idx]
+        ids = [v for v in np.unique(seg) if background is None or v != background]
+    else:
+        seg = _segments(scan, idx)
+        ids = list(np.unique(seg))
+    ids = [v for v in ids if (seg == v).sum() >= min_points]
+    if not ids:
+        raise CloudError(f"no object of at least {min_points} points ({voxel * 1000:g} mm voxels) above the table")
+    out = []
+    for v in ids:  # a handful of objects: one input each
+        mine = seg == v
+        out.append(_finish(scan, idx[mine], idx[~mine], voxel, max_scene_points, max_obstacle_points, np.random.default_rng(seed)))
+    return out

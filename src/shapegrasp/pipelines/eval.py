@@ -14,6 +14,16 @@ viewpoint=...)``) and :class:`shapegrasp.planners.topdown.TopDownPlanner` is the
 (method ``sim-topdown``). For worker processes the planner must be picklable (a module-level
 function or a frozen dataclass instance).
 
+**Cluttered tables** (``EvalConfig.scene = "clutter"``): the split's objects are shuffled with the
+seed and grouped into scenes of ``clutter`` objects (the last scene topped up with objects of the
+first ones); each yaw entry is a different layout seed of the scene
+(:meth:`~shapegrasp.sim.scene.Scene.settle_clutter` over a ``clutter_area`` square), and every object
+of every scene is the target once per layout × elevation × trial. A trial restores the settled
+layout, renders a view of the whole area, picks the target point as a user clicking on the object
+would (the visible target point nearest the centroid of the target's visible points) and calls
+``planner(points, viewpoint, gripper, seed, target=target_point)``; the hand touching a neighbour
+fails as "collision with neighbour" (:func:`~shapegrasp.sim.trial.run_trial`).
+
 Output directory:
 
 * ``run.json`` — the configuration and object list; a rerun with different settings is refused;
@@ -58,10 +68,15 @@ __all__ = [
     "read_records",
     "prepare_object",
     "Planner",
+    "clutter_scenes",
+    "layout_seed",
+    "target_point",
+    "fits_together",
 ]
 
-Planner = Callable[[np.ndarray, np.ndarray, Any, int], Any]  # (points, viewpoint, gripper, seed) -> PlanResult | [Grasp]
+Planner = Callable[..., Any]  # (points, viewpoint, gripper, seed[, target=]) -> PlanResult | [Grasp]
 RUN_VERSION = 1
+SCENES = ("single", "clutter")
 
 
 @dataclass(frozen=True)
@@ -85,6 +100,9 @@ class EvalConfig:
     rescale: bool = True  # scale objects that do not fit the gripper
     fit_fraction: float = 0.8  # rescaled narrowest horizontal width = this × gripper max opening
     device: str = "cpu"  # planner device (not part of the run identity)
+    scene: str = "single"  # "single" (one object on the table) | "clutter" (scenes of several objects)
+    clutter: int = 4  # objects per clutter scene (2..6)
+    clutter_area: float = 0.40  # m, side of the square table area a clutter scene is laid out in
     camera: CameraConfig = field(default_factory=CameraConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
@@ -100,6 +118,15 @@ class EvalConfig:
             raise ConfigError("at least one camera elevation is needed for partial views")
         if self.execute_top < 1:
             raise ConfigError(f"execute_top must be >= 1, got {self.execute_top}")
+        if self.scene not in SCENES:
+            raise ConfigError(f"scene must be 'single' or 'clutter', got {self.scene!r}")
+        if self.scene == "clutter":
+            if not 2 <= self.clutter <= 6:
+                raise ConfigError(f"clutter must be 2..6 objects per scene, got {self.clutter}")
+            if self.clutter_area <= 0:
+                raise ConfigError(f"clutter_area must be positive, got {self.clutter_area}")
+            if self.view != "partial":
+                raise ConfigError("scene 'clutter' needs view 'partial' (a depth view of the table)")
         from shapegrasp.planners.registry import REGISTRY
 
         object.__setattr__(self, "planner", REGISTRY.get(self.method).config(self.planner))
@@ -121,21 +148,85 @@ class EvalConfig:
 
 @dataclass(frozen=True)
 class TrialSpec:
-    object: str
-    yaw: float  # deg
+    object: str  # the target object
+    yaw: float  # deg (clutter: the yaw entry, used as the layout seed)
     elevation_index: int | None  # index into EvalConfig.elevations (None: full view)
     trial: int  # index within the group
+    scene: int | None = None  # clutter: index of the scene (None: single-object)
+    scene_objects: tuple[str, ...] = ()  # clutter: the scene's objects, in scene order
+    target: int | None = None  # clutter: index of the target in scene_objects
 
     @property
     def key(self) -> str:
         e = "-" if self.elevation_index is None else str(self.elevation_index)
-        return f"{self.object}|yaw={self.yaw:g}|elev={e}|t={self.trial}"
+        if self.scene is None:
+            return f"{self.object}|yaw={self.yaw:g}|elev={e}|t={self.trial}"
+        return f"scene={self.scene}|target={self.target}:{self.object}|layout={self.yaw:g}|elev={e}|t={self.trial}"
+
+
+def fits_together(objects: Sequence, seeds: Sequence[int], area: float) -> bool:
+    """Whether :func:`~shapegrasp.sim.scene.clutter_layout` places ``objects`` (SimObjects) into the
+    ``area`` with every one of the layout ``seeds``."""
+    from shapegrasp.sim.scene import clutter_layout
+
+    try:
+        for s in seeds:
+            clutter_layout(objects, seed=s, area=area)
+    except ConfigError:
+        return False
+    return True
+
+
+def clutter_scenes(config: EvalConfig, objects: Sequence[str]) -> list[tuple[str, ...]]:
+    """The split's objects shuffled with the seed and grouped into scenes of ``config.clutter``
+    that fit into the area: each object joins the first scene with room for it (every layout of
+    that scene, one per yaw entry, places it without overlap) or opens a new one. Scenes left short
+    are topped up with other objects of the split that fit (they are targets there too)."""
+    from shapegrasp.grippers import load_gripper
+
+    n = config.clutter
+    if len(objects) < n:
+        raise ConfigError(f"clutter scenes of {n} objects need at least {n} objects, {config.objects!r} has {len(objects)}")
+    rng = np.random.default_rng(np.random.SeedSequence(int(config.seed) & 0xFFFFFFFF, spawn_key=(0x5CE7E,)))
+    order = [objects[i] for i in rng.permutation(len(objects))]
+    gripper = load_gripper(config.gripper)
+    built = {o: prepare_object(o, gripper, config.rescale, config.fit_fraction)[0] for o in order}
+
+    def room(i: int, members: list[str], o: str) -> bool:
+        seeds = [layout_seed(config, i, y) for y in config.yaws]
+        return o not in members and len(members) < n and fits_together([built[m] for m in (*members, o)], seeds, config.clutter_area)
+
+    scenes: list[list[str]] = []
+    for o in order:
+        for i, sc in enumerate(scenes):
+            if room(i, sc, o):
+                sc.append(o)
+                break
+        else:
+            if not room(len(scenes), [], o):
+                raise ConfigError(f"{o!r} does not fit into a {config.clutter_area:.2f} m clutter area on its own")
+            scenes.append([o])
+    for i, sc in enumerate(scenes):
+        for o in order:
+            if len(sc) >= n:
+                break
+            if room(i, sc, o):
+                sc.append(o)
+    return [tuple(sc) for sc in scenes]
 
 
 def trial_specs(config: EvalConfig, objects: Sequence[str]) -> list[TrialSpec]:
-    """Every trial of the run, ordered by object (so a worker keeps its scene)."""
+    """Every trial of the run, ordered by object (clutter: by scene), so a worker keeps its scene."""
     out = []
     elev = [None] if config.view == "full" else list(range(len(config.elevations)))
+    if config.scene == "clutter":
+        for i, sc in enumerate(clutter_scenes(config, objects)):
+            for yaw in config.yaws:
+                for k, o in enumerate(sc):
+                    for e in elev:
+                        for t in range(config.trials):
+                            out.append(TrialSpec(o, float(yaw), e, t, scene=i, scene_objects=sc, target=k))
+        return out
     for o in objects:
         for yaw in config.yaws:
             for e in elev:
@@ -146,10 +237,26 @@ def trial_specs(config: EvalConfig, objects: Sequence[str]) -> list[TrialSpec]:
 
 def _seed_sequence(config: EvalConfig, spec: TrialSpec) -> np.random.SeedSequence:
     e = -1 if spec.elevation_index is None else spec.elevation_index
-    return np.random.SeedSequence(
-        entropy=int(config.seed) & 0xFFFFFFFF,
-        spawn_key=(zlib.crc32(spec.object.encode()), int(round(spec.yaw * 1000)) % (1 << 32), e + 1, spec.trial),
-    )
+    key = (zlib.crc32(spec.object.encode()), int(round(spec.yaw * 1000)) % (1 << 32), e + 1, spec.trial)
+    if spec.scene is not None:
+        key = (*key, spec.scene + 1, int(spec.target) + 1)
+    return np.random.SeedSequence(entropy=int(config.seed) & 0xFFFFFFFF, spawn_key=key)
+
+
+def layout_seed(config: EvalConfig, scene: int, yaw: float) -> int:
+    """The clutter layout seed of ``scene`` at yaw entry ``yaw``."""
+    ss = np.random.SeedSequence(int(config.seed) & 0xFFFFFFFF, spawn_key=(0x1A707, scene, int(round(yaw * 1000)) % (1 << 32)))
+    return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def target_point(points: np.ndarray, instance: np.ndarray, k: int) -> np.ndarray | None:
+    """Where a user would click on object ``k``: its visible point nearest the centroid of its
+    visible points (None when none is visible)."""
+    own = points[instance == k]
+    if len(own) == 0:
+        return None
+    c = own.mean(axis=0)
+    return own[int(np.argmin(np.einsum("ij,ij->i", own - c, own - c)))].copy()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -164,11 +271,11 @@ class LibraryPlanner:
     device: str = "cpu"  # torch device
     config: Any = None  # the method's config object (None: its defaults)
 
-    def __call__(self, points: np.ndarray, viewpoint: np.ndarray, gripper, seed: int):
+    def __call__(self, points: np.ndarray, viewpoint: np.ndarray, gripper, seed: int, target: np.ndarray | None = None):
         from shapegrasp.io.prepare import prepare
         from shapegrasp.planners import plan
 
-        planning_input = prepare(points, table="z0", viewpoint=viewpoint)
+        planning_input = prepare(points, table="z0", viewpoint=viewpoint, target=target)
         return plan(planning_input, gripper, method=self.method, config=self.config, seed=seed, device=self.device)
 
 
@@ -209,24 +316,28 @@ class _Worker:
         self.gripper = load_gripper(config.gripper)
         self.save_views = save_views
         self.save_plans = save_plans
-        self._scene_name: str | None = None
+        self._scene_name: Any = None
         self._scene: Scene | None = None
-        self._scene_info: dict = {}
+        self._scene_info: list[dict] = []
 
-    def scene(self, name: str) -> tuple[Scene, dict]:
-        if name != self._scene_name:
-            obj, scale, fits = prepare_object(name, self.gripper, self.config.rescale, self.config.fit_fraction)
-            self._scene = Scene(obj, self.gripper, self.config.sim)
-            self._scene_name = name
-            self._scene_info = {
-                "scale": scale,
-                "fits_unscaled": fits,
-                "mass": obj.mass,
-                "split": object_split(name),
-                "category": obj.category,
-            }
+    def _object(self, name: str):
+        obj, scale, fits = prepare_object(name, self.gripper, self.config.rescale, self.config.fit_fraction)
+        info = {"scale": scale, "fits_unscaled": fits, "mass": obj.mass, "split": object_split(name), "category": obj.category}
+        return obj, info
+
+    def scene(self, name: str, spec: TrialSpec | None = None) -> tuple[Scene, dict]:
+        """The scene of object ``name`` (clutter: of ``spec``'s scene, its target selected) and the target's info."""
+        key = name if spec is None or spec.scene is None else ("clutter", spec.scene, spec.scene_objects)
+        if key != self._scene_name:
+            names = [name] if spec is None or spec.scene is None else list(spec.scene_objects)
+            built = [self._object(n) for n in names]
+            self._scene = Scene(built[0][0], self.gripper, self.config.sim, neighbours=[b[0] for b in built[1:]])
+            self._scene_name = key
+            self._scene_info = [b[1] for b in built]
         assert self._scene is not None
-        return self._scene, self._scene_info
+        k = 0 if spec is None or spec.target is None else spec.target
+        self._scene.select_target(k)
+        return self._scene, self._scene_info[k]
 
     def run(self, spec: TrialSpec) -> dict[str, Any]:
         cfg = self.config
@@ -238,8 +349,11 @@ class _Worker:
             "elevation_index": spec.elevation_index,
             "trial": spec.trial,
         }
+        clutter = spec.scene is not None
+        if clutter:
+            rec.update(scene=spec.scene, scene_objects=list(spec.scene_objects), target=spec.target)
         try:
-            scene, info = self.scene(spec.object)
+            scene, info = self.scene(spec.object, spec)
         except ShapegraspError as e:
             rec.update(success=False, lifted=False, held=False, survived_shake=False, failure="object error", detail=str(e))
             return rec
@@ -249,8 +363,21 @@ class _Worker:
         rng = np.random.default_rng(view_seq)
         plan_seed = int(plan_seq.generate_state(1)[0] & 0x7FFFFFFF)
         rec["seed"] = plan_seed
-        settled = scene.reset(spec.yaw)
-        rec["settled_pose"] = [round(float(v), 6) for v in settled.object_pose]
+        start = None
+        if not clutter:
+            settled = scene.reset(spec.yaw)
+            rec["settled_pose"] = [round(float(v), 6) for v in settled.object_pose]
+        else:
+            seed = layout_seed(cfg, spec.scene, spec.yaw)
+            try:
+                start = scene.settle_clutter(seed, cfg.clutter_area)
+            except ShapegraspError as e:  # the objects do not fit into the area
+                rec.update(success=False, lifted=False, held=False, survived_shake=False, failure="object error", detail=str(e))
+                return rec
+            scene.select_target(spec.target)
+            rec["layout_seed"] = seed
+            rec["settled_pose"] = [round(float(v), 6) for v in start.poses[spec.target]]
+        tp = None
         if cfg.view == "partial":
             cam = cfg.camera
             el = cfg.elevations[spec.elevation_index] + rng.uniform(-cfg.elevation_jitter, cfg.elevation_jitter)
@@ -261,7 +388,13 @@ class _Worker:
             points, viewpoint, labels = view.points, view.camera_position, view.labels
             rec.update(elevation=round(cam.elevation, 4), azimuth=round(cam.azimuth, 4), distance=round(cam.distance, 4))
             rec["n_points"] = int(len(points))
-            rec["n_object_points"] = int((labels == 1).sum())
+            if clutter:
+                rec["n_object_points"] = int((view.instance == spec.target).sum())
+                rec["n_scene_object_points"] = int((labels == 1).sum())
+                tp = target_point(points, view.instance, spec.target)
+                rec["target_point"] = None if tp is None else [round(float(v), 6) for v in tp]
+            else:
+                rec["n_object_points"] = int((labels == 1).sum())
         else:
             points = full_cloud(scene.object, cfg.full_points, scene.object_pose(), seed=int(rng.integers(1 << 31)))
             labels = np.ones(len(points), dtype=np.int8)
@@ -275,10 +408,19 @@ class _Worker:
                 points=points,
                 labels=labels,
                 **({} if viewpoint is None else {"viewpoint": viewpoint}),
+                **({"instance": view.instance} if clutter else {}),
             )
+        if clutter and tp is None:
+            rec.update(success=False, lifted=False, held=False, survived_shake=False, n_grasps=0)
+            rec.update(failure="target not visible", detail="no point of the target in the view")
+            rec["wall_time"] = time.perf_counter() - t_start
+            return rec
         t0 = time.perf_counter()
         try:
-            result = self.planner(points, viewpoint, self.gripper, plan_seed)
+            if clutter:
+                result = self.planner(points, viewpoint, self.gripper, plan_seed, target=tp)
+            else:
+                result = self.planner(points, viewpoint, self.gripper, plan_seed)
         except ShapegraspError as e:
             rec.update(plan_time=time.perf_counter() - t0, success=False, lifted=False, held=False, survived_shake=False)
             rec.update(failure="planner error", detail=str(e), n_grasps=0)
@@ -308,16 +450,18 @@ class _Worker:
             "clearance": finite(getattr(g, "clearance", None)),
             "quality": {k: finite(v) for k, v in (getattr(g, "quality", None) or {}).items()},
         }
-        tr = run_trial(scene, np.asarray(g.pose, dtype=np.float64), dict(g.joints), spec.yaw, cfg.trial)
+        tr = run_trial(scene, np.asarray(g.pose, dtype=np.float64), dict(g.joints), spec.yaw, cfg.trial, start=start)
         rec.update(
             success=tr.success, lifted=tr.lifted, held=tr.held, survived_shake=tr.survived_shake, failure=tr.failure, detail=tr.detail
         )
+        if clutter:
+            rec.update(neighbour_shift=round(tr.neighbour_shift, 6), neighbour_moved=tr.neighbour_moved)
         rec["sim"] = tr.to_dict()
         if cfg.execute_top > 1:
             # the next ranks, each from the same settled state: how much a better ranking could gain
             top = [{"rank": 0, "success": tr.success, "failure": tr.failure, "score": rec["grasp"]["score"]}]
             for k, gk in enumerate(grasps[1 : cfg.execute_top], start=1):
-                tk = run_trial(scene, np.asarray(gk.pose, dtype=np.float64), dict(gk.joints), spec.yaw, cfg.trial)
+                tk = run_trial(scene, np.asarray(gk.pose, dtype=np.float64), dict(gk.joints), spec.yaw, cfg.trial, start=start)
                 top.append(
                     {
                         "rank": k,
@@ -342,6 +486,8 @@ class _Worker:
             result = PlanResult(method=self.config.method, gripper=self.gripper.name, grasps=grasps)
         frame = dict(result.frame)
         frame["harness"] = {"object": spec.object, "yaw": spec.yaw, "scale": info["scale"], "gripper": self.config.gripper}
+        if spec.scene is not None:  # execute replays single-object scenes only; the clutter scene is recorded
+            frame["harness"].update(scene=spec.scene, scene_objects=list(spec.scene_objects), target=spec.target)
         result = replace(result, frame=frame)
         result.save(self.save_plans / f"{key_filename(spec.key)}.json")
 
@@ -383,8 +529,9 @@ def _run_in_worker(spec: TrialSpec) -> dict[str, Any]:
 # the run
 
 
-def read_records(path: str | Path, repair: bool = False) -> list[dict[str, Any]]:
-    """Finished trials in a ``trials.jsonl``; a trailing partial line is ignored (and cut if ``repair``)."""
+def read_records(path: str | Path, repair: bool = False, key: str = "key") -> list[dict[str, Any]]:
+    """Finished trials in a ``trials.jsonl`` (records holding ``key``); a trailing partial line is
+    ignored (and cut if ``repair``)."""
     path = Path(path)
     if not path.is_file():
         return []
@@ -399,7 +546,7 @@ def read_records(path: str | Path, repair: bool = False) -> list[dict[str, Any]]
         line = raw[pos:nl]
         try:
             rec = json.loads(line)
-            if isinstance(rec, dict) and "key" in rec:
+            if isinstance(rec, dict) and key in rec:
                 records.append(rec)
         except (json.JSONDecodeError, UnicodeDecodeError):
             if nl == len(raw) - 1:
@@ -510,6 +657,9 @@ def run_eval(
         "rescale": config.rescale,
         "device": config.device,
         "workers": n_workers,
+        "scene": config.scene,
+        "clutter": config.clutter if config.scene == "clutter" else None,
+        "sensor": config.camera.sensor,
     }
     bar = tqdm(total=total, initial=len(done), disable=not progress, desc=f"eval {config.method}", unit="trial", dynamic_ncols=True)
     try:

@@ -90,9 +90,14 @@ class TopDownPlanner:
 
     preshape: int | None = None  # preshape index (None: the first)
     tip_clearance: float = 0.012  # m above the table
+    target_radius: float = 0.04  # m, with a target point: only the points within this horizontal distance of it
 
-    def __call__(self, points: np.ndarray, viewpoint: np.ndarray, gripper: Gripper, seed: int) -> list[Grasp]:
-        return [top_down_grasp(points, gripper, self.preshape, self.tip_clearance)]
+    def __call__(self, points: np.ndarray, viewpoint: np.ndarray, gripper: Gripper, seed: int, target=None) -> list[Grasp]:
+        pts = np.asarray(points, dtype=np.float64)
+        if target is not None:  # a cluttered table: grasp what stands around the target point
+            t = np.asarray(target, dtype=np.float64)
+            pts = pts[np.linalg.norm(pts[:, :2] - t[None, :2], axis=1) <= self.target_radius]
+        return [top_down_grasp(pts, gripper, self.preshape, self.tip_clearance)]
 
 
 def plan_topdown(planning_input, gripper: Gripper, cfg: TopDownConfig, device, seed: int) -> PlanResult:

@@ -27,6 +27,17 @@ def eval_markdown(s) -> str:
         f"**Top-1 success: {s['successes']}/{s['trials']} = {s['success_rate']:.3f}** "
         f"(lifted {s['lifted_rate']:.3f}, held 5 s {s['held_rate']:.3f})",
         "",
+    ]
+    cl = s.get("clutter")
+    if cl:
+        lines += [
+            f"Cluttered tables ({cl['scenes']} scenes, sensor {m.get('sensor', '?')}): "
+            f"collisions with a neighbour {cl['neighbour_collisions']}/{cl['trials']} = {cl['neighbour_collision_rate']:.3f}, "
+            f"neighbours pushed {cl['neighbour_moved']}/{cl['trials']} = {cl['neighbour_moved_rate']:.3f}, "
+            f"target not visible {cl['target_not_visible']}",
+            "",
+        ]
+    lines += [
         "## Group statistics (thesis Table 5.1)",
         "",
         "| groups | mean ↑ | std ↓ | ≥ 0.1 ↑ | ≥ 0.5 ↑ | ≥ 0.9 ↑ |",

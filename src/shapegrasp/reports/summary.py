@@ -23,7 +23,17 @@ import numpy as np
 
 from shapegrasp.jsonsafe import dumps
 
-__all__ = ["EvalSummary", "FieldMapping", "group_key", "group_success", "table_5_1", "summarize", "ranking_stats", "write_summary"]
+__all__ = [
+    "EvalSummary",
+    "FieldMapping",
+    "group_key",
+    "group_success",
+    "table_5_1",
+    "summarize",
+    "ranking_stats",
+    "clutter_stats",
+    "write_summary",
+]
 
 THRESHOLDS = (0.1, 0.5, 0.9)
 
@@ -74,10 +84,13 @@ class EvalSummary(FieldMapping):
     planning_stages_mean_s: dict[str, float]
     sim_wall_time_s: dict[str, float]
     objects_fit_unscaled: int = field(default=0)
+    clutter: dict[str, Any] | None = field(default=None)  # neighbour collisions and moves (None unless a clutter run)
 
 
 def group_key(rec: dict[str, Any], with_elevation: bool) -> str:
     k = f"{rec['object']}|yaw={rec['yaw']:g}"
+    if rec.get("scene") is not None:  # clutter: object x scene x layout
+        k = f"scene={rec['scene']}|{k}"
     if with_elevation and rec.get("elevation_index") is not None:
         k += f"|elev={rec['elevation_index']}"
     return k
@@ -167,7 +180,28 @@ def summarize(records: list[dict[str, Any]], meta: dict[str, Any] | None = None)
         planning_stages_mean_s={k: float(np.mean(v)) for k, v in sorted(stage_vals.items())},
         sim_wall_time_s=_stats([(r.get("sim") or {}).get("wall_time") for r in records if r.get("sim")]),
         objects_fit_unscaled=int(sum(1 for v in per_object.values() if v["fits_unscaled"])),
+        clutter=clutter_stats(records),
     )
+
+
+def clutter_stats(records: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """Over the trials of clutter scenes: scenes, collisions with neighbours, neighbours moved
+    (> ``TrialConfig.neighbour_push``) and targets not visible; None when no trial was in clutter."""
+    rs = [r for r in records if r.get("scene") is not None]
+    if not rs:
+        return None
+    n = len(rs)
+    coll = sum(1 for r in rs if r.get("failure") == "collision with neighbour")
+    moved = sum(1 for r in rs if r.get("neighbour_moved"))
+    return {
+        "trials": n,
+        "scenes": len({r["scene"] for r in rs}),
+        "neighbour_collisions": coll,
+        "neighbour_collision_rate": coll / n,
+        "neighbour_moved": moved,
+        "neighbour_moved_rate": moved / n,
+        "target_not_visible": sum(1 for r in rs if r.get("failure") == "target not visible"),
+    }
 
 
 def ranking_stats(records: list[dict[str, Any]]) -> dict[str, Any] | None:

@@ -39,7 +39,7 @@ __all__ = ["GraspServer", "LOCALHOST"]
 log = logging.getLogger("shapegrasp.serve")
 
 LOCALHOST = ("127.0.0.1", "localhost", "::1")
-PREPARE_KEYS = {"table", "voxel", "crop", "viewpoint", "units", "max_scene_points"}
+PREPARE_KEYS = {"table", "voxel", "crop", "viewpoint", "units", "max_scene_points", "target"}
 HEADER_KEYS = {
     "v",
     "op",
@@ -320,7 +320,7 @@ class GraspServer:
             out["table"] = table
         else:
             raise ProtocolError("prepare.table must be auto, none, z0 or {'normal': [..], 'd': ..}")
-        for key, n in (("crop", 6), ("viewpoint", 3)):
+        for key, n in (("crop", 6), ("viewpoint", 3), ("target", 3)):
             v = opts.get(key)
             if v is None:
                 continue

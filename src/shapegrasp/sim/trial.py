@@ -19,6 +19,12 @@ One trial executes one grasp on an object resting on the table:
    hold on the object even after it is subjected to shaking"); losing it is a "drop on shake".
 
 Success means the object is still held (touching the hand and raised with it) after the shake.
+
+On a cluttered table (a scene with neighbours; the target chosen by :meth:`Scene.select_target`)
+the hand touching a neighbour deeper than ``neighbour_penetration`` at the pre-grasp pose, during
+the approach or during the close fails the trial at once with "collision with neighbour"; lighter
+touches are allowed, and how far the neighbours were pushed by the end of the close is recorded
+(``neighbour_shift``, ``neighbour_moved``). Single-object trials are unchanged.
 A simulation that blows up (NaN, MuJoCo warnings, runaway speed) is the failure
 "unstable simulation", never an exception. Trials are deterministic: they start from the scene's
 cached settled state and contain no randomness.
@@ -42,7 +48,14 @@ from shapegrasp.sim.scene import Scene
 
 __all__ = ["TrialConfig", "TrialResult", "run_trial", "FAILURE_REASONS", "PHASES", "min_jerk"]
 
-FAILURE_REASONS = ("collision on approach", "empty close", "slip on lift", "drop on shake", "unstable simulation")
+FAILURE_REASONS = (
+    "collision on approach",
+    "empty close",
+    "slip on lift",
+    "drop on shake",
+    "unstable simulation",
+    "collision with neighbour",
+)
 PHASES = ("pregrasp", "approach", "close", "lift", "hold", "shake")  # trajectory "phase" indexes this
 
 
@@ -68,6 +81,8 @@ class TrialConfig:
     approach_table_penetration: float = 0.003  # m, hand pressed deeper into the table: collision
     approach_push: float = 0.02  # m, object moved more than this during the approach: a failure is blamed on the approach
     approach_push_angle: float = 15.0  # deg, object turned more than this during the approach: likewise
+    neighbour_penetration: float = 0.001  # m, deeper hand contact with a neighbour (pre-grasp, approach, close): collision
+    neighbour_push: float = 0.02  # m, a neighbour displaced more than this by the end of the close counts as moved
     held_min_rise: float = 0.5  # fraction of lift_height the object must have risen to count as held
     closed_tolerance: float = 0.05  # fraction of a joint's range: finger "at its closed limit" within this
     check_interval: float = 0.02  # s between failure checks
@@ -79,7 +94,16 @@ class TrialConfig:
                 raise ConfigError(f"TrialConfig.{name} must be positive")
         if set(self.shake_axes) - set("xyz"):
             raise ConfigError(f"TrialConfig.shake_axes must use x, y, z, got {self.shake_axes!r}")
-        for name in ("pause_before_close", "close_hold", "hold_time", "lift_height", "shake_amplitude", "pregrasp_distance"):
+        for name in (
+            "pause_before_close",
+            "close_hold",
+            "hold_time",
+            "lift_height",
+            "shake_amplitude",
+            "pregrasp_distance",
+            "neighbour_penetration",
+            "neighbour_push",
+        ):
             if getattr(self, name) < 0:
                 raise ConfigError(f"TrialConfig.{name} must be >= 0")
 
@@ -127,11 +151,21 @@ class TrialResult:
     wall_time: float = 0.0  # s of wall clock for the trial
     phase_wall: dict[str, float] = field(default_factory=dict)  # s of wall clock per phase
     steps: int = 0  # physics steps taken
+    neighbour_shift: float = 0.0  # m, largest displacement of a neighbour from the trial start to the end of the close
+    neighbour_moved: bool = False  # neighbour_shift > TrialConfig.neighbour_push
     trajectory: dict[str, np.ndarray] | None = None  # sampled poses and joints (when recorded)
 
     def to_dict(self) -> dict[str, Any]:
         d = {k: v for k, v in asdict(self).items() if k != "trajectory"}
-        for k in ("object_shift_approach", "object_turn_approach", "object_rise", "object_offset_change", "sim_time", "wall_time"):
+        for k in (
+            "object_shift_approach",
+            "object_turn_approach",
+            "object_rise",
+            "object_offset_change",
+            "sim_time",
+            "wall_time",
+            "neighbour_shift",
+        ):
             d[k] = round(float(d[k]), 6)
         d["phase_wall"] = {k: round(float(v), 6) for k, v in self.phase_wall.items()}
         return d
@@ -243,6 +277,18 @@ def run_trial(
     phase_wall: dict[str, float] = {}
     obj0 = scene.object_pose()
     state: dict[str, Any] = {}
+    nb = np.array(scene.neighbours, dtype=int) if scene.n_objects > 1 else np.zeros(0, dtype=int)
+    nb0 = scene.object_poses()[nb, :3] if len(nb) else None
+
+    def neighbour_shift() -> float:
+        if nb0 is None:
+            return 0.0
+        return float(np.linalg.norm(scene.object_poses()[nb, :3] - nb0, axis=1).max())
+
+    def neighbour_check() -> None:
+        hit, depth = scene.touching("hand", "neighbour")
+        if hit and depth > cfg.neighbour_penetration:
+            raise _Abort("collision with neighbour", f"hand {depth * 1000:.1f} mm into a neighbouring object ({PHASES[r.phase_id]})")
 
     def shift() -> tuple[float, float]:
         p = scene.object_pose()
@@ -272,6 +318,8 @@ def run_trial(
             hit, depth = scene.touching("hand", other, max_dist=0.0)
             if hit and depth > cfg.pregrasp_penetration:
                 raise _Abort("collision on approach", f"hand intersects the {other} at the pre-grasp pose ({depth * 1000:.1f} mm)")
+        if nb0 is not None:
+            neighbour_check()
         r._sample()
 
         # 3. approach
@@ -282,6 +330,8 @@ def run_trial(
             return p_pre + (p_grasp - p_pre) * min_jerk(t / cfg.approach_time)
 
         def approach_check() -> None:
+            if nb0 is not None:
+                neighbour_check()  # before the lag test: a hand blocked by a neighbour collided with it
             target = scene.target_pose()
             hand = scene.hand_pose()
             lag = float(np.linalg.norm(hand[:3] - target[:3]))
@@ -306,7 +356,10 @@ def run_trial(
         r.run(
             cfg.close_time + cfg.close_hold,
             ctrl_fn=lambda t: open_ctrl + (closed_ctrl - open_ctrl) * min(1.0, t / cfg.close_time),
+            check_fn=neighbour_check if nb0 is not None else None,
         )
+        if nb0 is not None:
+            res.neighbour_shift = neighbour_shift()
         res.object_shift_approach, res.object_turn_approach = shift()
         contact, _ = scene.touching("finger", "object", max_dist=0.0)
         res.finger_contact = contact
@@ -390,6 +443,9 @@ def run_trial(
             res.object_offset_change = float(np.linalg.norm(T_hand_obj[:3] - state["T_hand_obj0"][:3]))
         if res.object_shift_approach == 0.0 and r.phase_id >= 1:
             res.object_shift_approach, res.object_turn_approach = shift()
+        if nb0 is not None and r.phase_id <= 2:  # ended before the close was over: the shift until then
+            res.neighbour_shift = neighbour_shift()
+    res.neighbour_moved = bool(res.neighbour_shift > cfg.neighbour_push)
     res.sim_time = float(scene.data.time)
     res.steps = r.steps
     res.wall_time = time.perf_counter() - wall0
