@@ -80,3 +80,38 @@ def test_statistical_outliers_are_stray_points_only():
     keep = remove_statistical_outliers(np.r_[vox, stray], min_distance=0.015)
     assert keep[: len(vox)].all()  # the box keeps every point
     assert not keep[len(vox) :].any()  # no stray point survives
+
+
+def test_flying_pixels_are_found_from_the_cloud_and_its_viewpoint():
+    from shapegrasp.geometry.segment import flying_pixels
+
+    # a pinhole view: a foreground board at 0.5 m over the left half, a wall at 0.7 m behind it,
+    # and along the board's edge mixed returns somewhere between the two
+    rng = np.random.default_rng(0)
+    H, W, f = 120, 160, 150.0
+    v, u = np.mgrid[0:H, 0:W].astype(float)
+    depth = np.where(u < 80, 0.5, 0.7) + rng.normal(0, 0.0008, (H, W))
+    edge = (u == 79) | (u == 80)
+    fly = edge & (rng.random((H, W)) < 0.5)
+    depth[fly] = 0.5 + rng.uniform(0.15, 0.85, fly.sum()) * 0.2
+    pts = np.stack([(u - W / 2) * depth / f, (v - H / 2) * depth / f, depth], axis=-1).reshape(-1, 3)
+    found = flying_pixels(pts, np.zeros(3))
+    fly = fly.reshape(-1)
+    assert found[fly].mean() > 0.8
+    assert found[~fly].mean() < 0.005
+
+
+def test_the_floor_inside_a_pan_is_part_of_it_even_seen_apart():
+    rng = np.random.default_rng(4)
+    # a pan: a ring wall of radius 12 cm, 5 cm high, and its floor seen only in the middle, 3 cm
+    # away from the wall's foot (the rest hidden by the near wall): two components, one object
+    a = rng.uniform(0, 2 * np.pi, 5000)
+    wall = np.c_[0.12 * np.cos(a), 0.12 * np.sin(a), rng.uniform(0.0, 0.05, 5000)]
+    r = 0.09 * np.sqrt(rng.uniform(0, 1, 3000))
+    b = rng.uniform(0, 2 * np.pi, 3000)
+    floor = np.c_[r * np.cos(b), r * np.sin(b), np.full(3000, 0.006)]
+    vox = fast_voxel_downsample(np.r_[wall, floor], 0.005)
+    seg = segment_objects(vox, viewpoint=np.array([-0.5, 0.0, 0.5]))
+    assert len(np.unique(seg)) == 1
+    # without the table-frame rules the floor stands apart
+    assert len(np.unique(segment_objects(vox, viewpoint=np.array([-0.5, 0.0, 0.5]), standing=None))) == 2

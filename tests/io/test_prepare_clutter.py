@@ -103,3 +103,15 @@ def test_flying_pixels_between_objects_are_removed(clutter):
     raw = prepare(np.r_[pts, stray], table="z0", viewpoint=VIEWPOINT, target=[0.0, 0.0, 0.1], outliers=False)
     kept_raw = raw.to_cloud(np.r_[raw.object_points, raw.obstacle_points])
     assert (np.linalg.norm(kept_raw[:, None] - stray[None], axis=2).min(axis=0) < 0.004).sum() >= 6  # without the filter they stay
+
+
+def test_a_target_next_to_a_speck_selects_the_object_not_the_speck(clutter):
+    pts, _ = clutter
+    c, s = (np.asarray(v) for v in BOXES[0])
+    top = c + np.array([0.0, 0.0, s[2] / 2])
+    rng = np.random.default_rng(5)
+    speck = top + np.array([0.0, 0.0, 0.04]) + rng.normal(0, 0.0015, (60, 3))  # a few voxels 4 cm above the top
+    pin = prepare(np.r_[pts, speck], table="z0", viewpoint=VIEWPOINT, target=speck.mean(axis=0))
+    whole = prepare(pts, table="z0", viewpoint=VIEWPOINT, target=top)
+    # the box is planned for, not the speck (too small to be an object; an obstacle at most)
+    assert _in_box(pin.to_cloud(pin.object_points), 0).sum() >= 0.95 * len(whole.object_points)

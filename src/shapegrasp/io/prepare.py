@@ -18,8 +18,8 @@ import torch
 from shapegrasp.errors import CloudError, ConfigError
 from shapegrasp.geometry import quaternion as quat
 from shapegrasp.geometry.sampling import fibonacci_sphere
-from shapegrasp.geometry.segment import components, link_pairs, remove_statistical_outliers, segment_objects
-from shapegrasp.geometry.table import largest_cluster_near, plane_basis, split_table
+from shapegrasp.geometry.segment import components, flying_pixels, link_pairs, remove_statistical_outliers, segment_objects
+from shapegrasp.geometry.table import MIN_TABLE_HEIGHT, largest_cluster_near, plane_basis, split_table
 from shapegrasp.io.clouds import validate_cloud
 
 __all__ = [
@@ -227,7 +227,7 @@ def _voxel_labels(inverse: np.ndarray, labels: np.ndarray, n_voxels: int) -> np.
     return out
 
 
-def _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels) -> _Scan:
+def _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels, flying=False) -> _Scan:
     if not voxel > 0:
         raise ConfigError(f"voxel must be positive (got {voxel})")
     pts = validate_cloud(points)  # (N, 3)
@@ -275,6 +275,10 @@ def _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels) ->
         plane = (normal, d)
 
     if plane is None:
+        if flying and vp is not None:
+            keep = ~flying_pixels(pts, vp)
+            pts = pts[keep]
+            labels = None if labels is None else labels[keep]
         vox, inverse = fast_voxel_downsample(pts, voxel, return_inverse=True)
         n = len(vox)
         return _Scan(
@@ -292,6 +296,14 @@ def _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels) ->
     foot = foot - (foot @ normal - d) * normal
     _, R0 = _pose_from_frame(basis, foot)
     local = (pts - foot) @ R0  # (N, 3) table frame
+    if flying and vp is not None:
+        # Mixed returns at depth edges float between an object and the table behind it: drop them
+        # before they are averaged into voxels (the table itself has none worth the search).
+        up = np.flatnonzero(local[:, 2] > MIN_TABLE_HEIGHT)
+        keep = np.ones(len(local), dtype=bool)
+        keep[up[flying_pixels(pts[up], vp)]] = False
+        local = local[keep]
+        labels = None if labels is None else labels[keep]
     local[:, 2] += 0.5 * voxel
     vox, inverse = fast_voxel_downsample(local, voxel, return_inverse=True)
     vox[:, 2] -= 0.5 * voxel
@@ -398,6 +410,7 @@ def prepare(
     labels=None,
     label: int | None = None,
     outliers: bool = True,
+    flying: bool = False,
     max_obstacle_points: int = 800,
 ) -> PlanningInput:
     """Turn a user cloud into the planners' inputs.
@@ -428,6 +441,10 @@ def prepare(
         labels: ``(N,)`` integer label per input point (an instance segmentation) ...
         label: ... and the label of the object to grasp.
         outliers: drop stray points (statistical outlier removal) above the table first.
+        flying: with a ``viewpoint``, drop the depth sensor's flying pixels above the table first
+            (:func:`~shapegrasp.geometry.segment.flying_pixels`); the cloud must then be one view
+            from that viewpoint. Off by default: on household-val it removed 89 % of the voxels
+            off the true surface but did not raise top-1 success (docs/CLOUDS.md).
         max_obstacle_points: most obstacle points added to C (those within reach of the object).
 
     Returns:
@@ -449,7 +466,7 @@ def prepare(
         if target.shape != (3,) or not np.isfinite(target).all():
             raise ConfigError(f"target must be a finite point (x, y, z) in metres, got {target.tolist()}")
     rng = np.random.default_rng(seed)
-    scan = _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels)
+    scan = _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels, flying)
     idx = _candidates(scan, outliers)
     if labels is not None:
         mine = scan.vox_labels[idx] == label
@@ -461,8 +478,11 @@ def prepare(
         seg = _segments(scan, idx)
         t = target if scan.plane is None else (target - scan.foot) @ scan.R0
         dist = np.linalg.norm(scan.vox[idx] - t, axis=1)
-        if not len(dist) or dist.min() > TARGET_RADIUS:
-            far = f"the nearest is {dist.min() * 100:.1f} cm away" if len(dist) else "there are none"
+        # the nearest object large enough to plan for (specks and fragments are obstacles at most)
+        sizable = np.bincount(seg)[seg] >= MIN_OBJECT_POINTS
+        dist = np.where(sizable, dist, np.inf)
+        if not np.isfinite(dist).any() or dist.min() > TARGET_RADIUS:
+            far = f"the nearest is {dist.min() * 100:.1f} cm away" if np.isfinite(dist).any() else "there are none"
             raise CloudError(
                 f"no object point within {TARGET_RADIUS * 100:g} cm of the target point ({far}); is it in the cloud's frame and metres?"
             )
@@ -485,6 +505,7 @@ def prepare_objects(
     labels=None,
     background: int | None = 0,
     outliers: bool = True,
+    flying: bool = False,
     max_obstacle_points: int = 800,
     min_points: int = MIN_OBJECT_POINTS,
 ) -> list[PlanningInput]:
@@ -501,7 +522,7 @@ def prepare_objects(
     if max_scene_points < 1:
         raise ConfigError(f"max_scene_points must be positive (got {max_scene_points})")
     rng = np.random.default_rng(seed)
-    scan = _scan(points, table, voxel, crop, viewpoint, rng, None, labels)
+    scan = _scan(points, table, voxel, crop, viewpoint, rng, None, labels, flying)
     idx = _candidates(scan, outliers)
     if labels is not None:
         seg = scan.vox_labels[idx]

@@ -10,7 +10,9 @@ table and settled (:meth:`~shapegrasp.sim.scene.Scene.settle_clutter`). Then, re
    :class:`~shapegrasp.io.prepare.PlanningInput` per segmented cluster, the neighbours in its
    collision cloud) and :func:`shapegrasp.planners.plan` on each;
 3. execute the single best-scoring top-1 grasp over all clusters (``Grasp.score``, higher is
-   better). The trial's target is the object most of that cluster's points lie on (each cluster
+   better); right after a failed pick, clusters more than ``avoid_last_failure`` (3 cm) from the
+   failed one go first, when there are any (a robot tries another object before it retries the
+   one that slipped). The trial's target is the object most of that cluster's points lie on (each cluster
    point takes the instance label of the nearest view point); the hand touching any other object
    too hard fails the trial ("collision with neighbour", :func:`~shapegrasp.sim.trial.run_trial`);
 4. a held object (trial success) is removed from the table; otherwise the post-trial state is kept
@@ -84,6 +86,7 @@ class ClearConfig:
     fit_fraction: float = 0.8  # rescaled narrowest horizontal width = this × gripper max opening
     max_failures: int = 2  # failed picks in a row that end a scene
     attempts_per_object: int = 2  # a scene ends after this × clutter attempts
+    avoid_last_failure: float = 0.03  # m: after a failed pick, prefer clusters farther than this from the failed one (0: off)
     elevation_jitter: float = 5.0  # deg, uniform ± around the camera elevation per attempt
     azimuth_jitter: float = 15.0  # deg, uniform ± around the camera azimuth per attempt
     distance_jitter: float = 0.05  # m, uniform ± around the camera distance per attempt
@@ -233,6 +236,7 @@ def clear_scene(config: ClearConfig, index: int, objects: Sequence[str], planner
     attempts: list[dict[str, Any]] = []
     fails = 0
     stop = None
+    failed_at: np.ndarray | None = None  # (2,) where the last failed pick's cluster was (table plane)
     while True:
         on = [k for k in range(scene.n_objects) if scene.on_table(k)]
         if not on:
@@ -263,11 +267,12 @@ def clear_scene(config: ClearConfig, index: int, objects: Sequence[str], planner
             clusters, att["detail"] = [], str(e)
         att["plan_time"] = round(time.perf_counter() - t0, 4)
         att["clusters"] = len(clusters)
-        best = max(
-            ((c, c.grasps[0]) for c in clusters if c.grasps),
-            key=lambda cg: _score(cg[1]),
-            default=None,
-        )
+        candidates = [c for c in clusters if c.grasps]
+        if failed_at is not None and config.avoid_last_failure > 0:
+            # a robot that just failed on an object tries another one first, if there is one
+            others = [c for c in candidates if np.linalg.norm(c.points[:, :2].mean(axis=0) - failed_at) > config.avoid_last_failure]
+            candidates = others or candidates
+        best = max(((c, c.grasps[0]) for c in candidates), key=lambda cg: _score(cg[1]), default=None)
         target = None if best is None else _assign(best[0].points, view.points, view.instance)
         if best is None or target is None:
             att.update(success=False, failure="no grasp" if best is None else "no target", target=None)
@@ -299,6 +304,7 @@ def clear_scene(config: ClearConfig, index: int, objects: Sequence[str], planner
         scene.settle_in_place()
         attempts.append(att)
         fails = 0 if tr.success else fails + 1
+        failed_at = None if tr.success else cluster.points[:, :2].mean(axis=0)
     picks = sum(1 for x in attempts if x["success"])
     rec.update(
         attempts=attempts,

@@ -249,10 +249,10 @@ def layout_seed(config: EvalConfig, scene: int, yaw: float) -> int:
     return int(ss.generate_state(1)[0] & 0x7FFFFFFF)
 
 
-def target_point(points: np.ndarray, instance: np.ndarray, k: int) -> np.ndarray | None:
+def target_point(points: np.ndarray, instance: np.ndarray, k: int, flying: np.ndarray | None = None) -> np.ndarray | None:
     """Where a user would click on object ``k``: its visible point nearest the centroid of its
-    visible points (None when none is visible)."""
-    own = points[instance == k]
+    visible points, flying pixels aside (None when none is visible)."""
+    own = points[(instance == k) & (True if flying is None else ~flying)]
     if len(own) == 0:
         return None
     c = own.mean(axis=0)
@@ -391,7 +391,7 @@ class _Worker:
             if clutter:
                 rec["n_object_points"] = int((view.instance == spec.target).sum())
                 rec["n_scene_object_points"] = int((labels == 1).sum())
-                tp = target_point(points, view.instance, spec.target)
+                tp = target_point(points, view.instance, spec.target, view.flying)
                 rec["target_point"] = None if tp is None else [round(float(v), 6) for v in tp]
             else:
                 rec["n_object_points"] = int((labels == 1).sum())
@@ -442,6 +442,7 @@ class _Worker:
         g = grasps[0]
         rec["grasp"] = {
             "pose": [float(v) for v in g.pose],
+            **({"tcp": [float(v) for v in g.tcp]} if getattr(g, "tcp", None) is not None else {}),
             "preshape": g.preshape,
             "joints": {k: float(v) for k, v in g.joints.items()},
             "score": finite(getattr(g, "score", None)),
