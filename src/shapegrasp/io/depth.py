@@ -179,14 +179,14 @@ def valid_pixels(depth: np.ndarray, max_depth: float | None = None) -> np.ndarra
     return valid
 
 
-def read_label_image(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
-    """An instance-label image ``(H, W)`` of integers (a single-channel 8- or 16-bit PNG, or a
-    ``.npy`` integer array) that must match a depth image of ``shape`` pixel for pixel."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputFileError(f"{path}: no such file")
-    suffix = path.suffix.lower()
-    if suffix == ".png":
+_LABEL_MODES = ("L", "P", "I;16", "I;16B", "I;16L", "I;16N", "I")
+_DEPTH_MODES = ("I;16", "I;16B", "I;16L", "I;16N", "I")
+
+
+def _read_image(path: Path, png_modes: tuple[str, ...], kinds: str, what: str) -> np.ndarray:
+    """The raw ``(H, W)`` array of a single-channel PNG (one of ``png_modes``) or a ``.npy`` of
+    dtype kinds ``kinds``; ``what`` names the image in the one-line errors."""
+    if path.suffix.lower() == ".png":
         from PIL import Image, UnidentifiedImageError
 
         try:
@@ -195,19 +195,31 @@ def read_label_image(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
                 raw = np.asarray(im)
         except (UnidentifiedImageError, OSError, SyntaxError) as e:
             raise InputFileError(f"{path}: not a readable PNG ({e})".replace("\n", " ")) from None
-        if raw.ndim != 2 or mode not in ("L", "P", "I;16", "I;16B", "I;16L", "I;16N", "I"):
-            raise InputFileError(f"{path}: a label image must be a single-channel 8- or 16-bit PNG (got mode {mode})")
-    elif suffix == ".npy":
-        try:
-            raw = np.load(path, allow_pickle=False)
-        except (ValueError, OSError, EOFError) as e:
-            raise InputFileError(f"{path}: not a valid .npy file ({e})".replace("\n", " ")) from None
-        if not isinstance(raw, np.ndarray) or raw.dtype.kind not in "iub" or raw.ndim != 2:
-            raise InputFileError(
-                f"{path}: a label image must be an integer (H, W) array, got {getattr(raw, 'dtype', '?')} {getattr(raw, 'shape', None)}"
-            )
-    else:
-        raise InputFileError(f"{path}: unknown label-image format {suffix!r}; use a .png or a .npy")
+        if raw.ndim != 2 or mode not in png_modes:
+            bits = "8- or 16-bit" if "L" in png_modes else "16-bit"
+            raise InputFileError(f"{path}: {what} PNG must be single-channel {bits} (got mode {mode})")
+        return raw
+    try:
+        raw = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise InputFileError(f"{path}: not a valid .npy file ({e})".replace("\n", " ")) from None
+    if not isinstance(raw, np.ndarray) or raw.dtype.kind not in kinds or raw.ndim != 2:
+        kind = "an integer" if kinds == "iub" else "a numeric"
+        raise InputFileError(
+            f"{path}: {what} array must be {kind} (H, W) array, got {getattr(raw, 'dtype', '?')} {getattr(raw, 'shape', None)}"
+        )
+    return raw
+
+
+def read_label_image(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
+    """An instance-label image ``(H, W)`` of integers (a single-channel 8- or 16-bit PNG, or a
+    ``.npy`` integer array) that must match a depth image of ``shape`` pixel for pixel."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(f"{path}: no such file")
+    if path.suffix.lower() not in (".png", ".npy"):
+        raise InputFileError(f"{path}: unknown label-image format {path.suffix.lower()!r}; use a .png or a .npy")
+    raw = _read_image(path, _LABEL_MODES, "iub", "label image")
     if raw.shape != tuple(shape):
         raise InputFileError(f"{path}: label image is {raw.shape[1]}x{raw.shape[0]} (WxH) but the depth image is {shape[1]}x{shape[0]}")
     return raw.astype(np.int64)
@@ -222,26 +234,7 @@ def read_depth_image(path: str | Path, depth_scale: float | None = None) -> np.n
     if suffix not in DEPTH_SUFFIXES:
         raise InputFileError(f"{path}: unknown depth-image format {suffix!r}; use a 16-bit .png or a .npy")
     scale = _DEFAULT_SCALE[suffix] if depth_scale is None else depth_scale
-    if suffix == ".png":
-        from PIL import Image, UnidentifiedImageError
-
-        try:
-            with Image.open(path) as im:
-                mode = im.mode
-                raw = np.asarray(im)
-        except (UnidentifiedImageError, OSError, SyntaxError) as e:
-            raise InputFileError(f"{path}: not a readable PNG ({e})".replace("\n", " ")) from None
-        if raw.ndim != 2 or mode not in ("I;16", "I;16B", "I;16L", "I;16N", "I"):
-            raise InputFileError(f"{path}: depth PNG must be single-channel 16-bit (got mode {mode})")
-    else:
-        try:
-            raw = np.load(path, allow_pickle=False)
-        except (ValueError, OSError, EOFError) as e:
-            raise InputFileError(f"{path}: not a valid .npy file ({e})".replace("\n", " ")) from None
-        if not isinstance(raw, np.ndarray) or raw.dtype.kind not in "fiu" or raw.ndim != 2:
-            shape = getattr(raw, "shape", None)
-            raise InputFileError(f"{path}: depth array must be a numeric (H, W) array, got shape {shape}")
-    return raw.astype(np.float64) * scale
+    return _read_image(path, _DEPTH_MODES, "fiu", "depth").astype(np.float64) * scale
 
 
 def read_depth(depth_path: str | Path, intrinsics_path: str | Path | PinholeIntrinsics, max_depth: float | None = None) -> np.ndarray:

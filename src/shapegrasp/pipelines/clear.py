@@ -46,7 +46,7 @@ import numpy as np
 from shapegrasp.data.objects import load_object, resolve_objects
 from shapegrasp.errors import ConfigError, ShapegraspError
 from shapegrasp.jsonsafe import dumps, finite
-from shapegrasp.pipelines.eval import _default_workers, prepare_object, read_records
+from shapegrasp.pipelines.eval import _default_workers, check_run_file, prepare_object, read_records
 from shapegrasp.sim.camera import CameraConfig, render_depth
 from shapegrasp.sim.scene import Scene, SimConfig
 from shapegrasp.sim.trial import TrialConfig, run_trial
@@ -451,25 +451,6 @@ def _write_summary(records: list[dict[str, Any]], out: Path, meta: dict[str, Any
     return s
 
 
-def _check_run_file(out: Path, config: ClearConfig, objects: list[str]) -> None:
-    run_path = out / "run.json"
-    ident = config.identity()
-    if run_path.is_file():
-        try:
-            old = json.loads(run_path.read_text())
-        except (json.JSONDecodeError, OSError):
-            old = None
-        if old is not None:
-            oc = old.get("config", {})
-            diff = sorted(k for k in set(ident) | set(oc) if ident.get(k) != oc.get(k))
-            if old.get("objects") != objects:
-                diff.append("objects (resolved list)")
-            if diff:
-                raise ConfigError(f"{out} holds results of a different run (differs in: {', '.join(diff)}); use another --out directory")
-            return
-    run_path.write_text(json.dumps({"version": RUN_VERSION, "kind": "clear", "config": ident, "objects": objects}, indent=2))
-
-
 def run_clear(
     config: ClearConfig,
     out_dir: str | Path,
@@ -497,7 +478,7 @@ def run_clear(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     objects = resolve_objects(config.objects)
-    _check_run_file(out, config, objects)
+    check_run_file(out, config.identity(), objects, version=RUN_VERSION, kind="clear")
     runnable = []
     for name in objects:
         try:

@@ -72,6 +72,7 @@ __all__ = [
     "layout_seed",
     "target_point",
     "fits_together",
+    "check_run_file",
 ]
 
 Planner = Callable[..., Any]  # (points, viewpoint, gripper, seed[, target=]) -> PlanResult | [Grasp]
@@ -560,22 +561,25 @@ def read_records(path: str | Path, repair: bool = False, key: str = "key") -> li
     return records
 
 
-def _check_run_file(out: Path, config: EvalConfig, objects: list[str]) -> None:
+def check_run_file(out: Path, identity: dict[str, Any], objects: list[str], version: int = RUN_VERSION, **extra: Any) -> None:
+    """Record a resumable run's effective configuration in ``out/run.json``, or, when the folder
+    already holds one, refuse (one-line :class:`ConfigError` naming the settings that differ) unless
+    it is the same run: same ``identity`` (every setting, defaults included) and object list."""
     run_path = out / "run.json"
-    ident = config.identity()
     if run_path.is_file():
         try:
             old = json.loads(run_path.read_text())
         except (json.JSONDecodeError, OSError):
             old = None
         if old is not None:
-            diff = sorted(k for k in set(ident) | set(old.get("config", {})) if ident.get(k) != old.get("config", {}).get(k))
+            oc = old.get("config", {})
+            diff = sorted(k for k in set(identity) | set(oc) if identity.get(k) != oc.get(k))
             if old.get("objects") != objects:
                 diff.append("objects (resolved list)")
             if diff:
                 raise ConfigError(f"{out} holds results of a different run (differs in: {', '.join(diff)}); use another --out directory")
             return
-    run_path.write_text(json.dumps({"version": RUN_VERSION, "config": ident, "objects": objects}, indent=2))
+    run_path.write_text(json.dumps({"version": version, **extra, "config": identity, "objects": objects}, indent=2))
 
 
 def _default_workers() -> int:
@@ -616,7 +620,7 @@ def run_eval(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     objects = resolve_objects(config.objects)
-    _check_run_file(out, config, objects)
+    check_run_file(out, config.identity(), objects)
     # Broken library files (random_urdfs/168 has only NaN vertices) are skipped, not scored.
     skipped: dict[str, str] = {}
     for name in objects:
