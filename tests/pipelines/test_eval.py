@@ -223,9 +223,18 @@ def test_clutter_eval_writes_records_with_targets_and_resumes(tmp_path):
     )
     scenes = clutter_scenes(cfg, ["cube", "lego", "random_urdfs/601"])
     assert len(scenes) == 2 and all(len(s) == 2 and len(set(s)) == 2 for s in scenes)  # the last one topped up
-    s = run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
+    s = run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False, save_plans=True)
     recs = read_records(tmp_path / "trials.jsonl")
     assert len(recs) == 4 and {(r["scene"], r["target"]) for r in recs} == {(0, 0), (0, 1), (1, 0), (1, 1)}
+    # execute replays a saved clutter plan on the same table: the same outcome as in the run
+    from shapegrasp.cli.main import main
+    from shapegrasp.pipelines.eval import key_filename
+
+    r0 = next(r for r in recs if r.get("grasp"))
+    plan_file = tmp_path / "plans" / f"{key_filename(r0['key'])}.json"
+    assert main(["execute", "--grasps", str(plan_file), "--out", str(tmp_path / "x.json")]) == 0
+    replay = json.loads((tmp_path / "x.json").read_text())["results"][0]
+    assert replay["success"] == r0["success"] and replay["failure"] == r0["failure"]
     for r in recs:
         assert r["object"] == r["scene_objects"][r["target"]]
         assert r["failure"] in (None, "collision with neighbour", "empty close", "slip on lift", "drop on shake", "collision on approach")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shapegrasp.errors import GripperError, InputFileError
+from shapegrasp.errors import ConfigError, GripperError, InputFileError
 from shapegrasp.viewer.scene import EnergyView, PlanView, RunView
 
 
@@ -89,6 +89,8 @@ def test_run_view_steps_through_trials_and_replays_them(viser_server, tmp_path):
     traj = view.play(speed=1000.0)  # the trial again, recorded, and animated
     assert bool(traj["success"]) == bool(view.records[1]["success"])
     assert len(traj["time"]) > 50 and "same outcome" in view.info.content
+    with pytest.raises(ConfigError, match="single-object trials only"):  # never a lone object for a cluttered table
+        view.trajectory({**view.records[0], "scene_objects": ["cube", "lego"]})
     # a compare directory holds one run per method
     assert list(RunView(viser_server, tmp_path, gui=False).runs) == ["run"]
     (tmp_path / "empty").mkdir()

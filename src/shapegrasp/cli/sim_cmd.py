@@ -221,12 +221,25 @@ def cmd_execute(args: argparse.Namespace) -> int:
         if not 0 <= k < len(plan.grasps):
             raise ConfigError(f"--index {k} out of range: the file holds {len(plan.grasps)} grasps")
         indices = [k]
-    scene = Scene(obj, gripper)
+    start = None
+    if "scene_objects" in recorded and args.object in (None, recorded.get("object")):
+        # a plan of a cluttered table (eval --scene clutter --save-plans): the same table again
+        names = list(recorded["scene_objects"])
+        scales = recorded.get("scales") or [scale] * len(names)
+        others = [load_object(n).rescaled(float(sc)) for n, sc in zip(names, scales)]
+        k_target = int(recorded.get("target", 0))
+        others[k_target] = obj
+        scene = Scene(others[0], gripper, neighbours=others[1:])
+        start = scene.settle_clutter(int(recorded["layout_seed"]), float(recorded.get("clutter_area", 0.40)))
+        scene.select_target(k_target)
+        print(f"cluttered table: {', '.join(names)}; target {names[k_target]}")
+    else:
+        scene = Scene(obj, gripper)
     results = []
     traj: dict[str, np.ndarray] = {}
     for k in indices:
         gr = plan.grasps[k]
-        r = run_trial(scene, gr.pose, gr.joints, yaw, record=bool(args.trajectory))
+        r = run_trial(scene, gr.pose, gr.joints, yaw, record=bool(args.trajectory), start=start)
         outcome = "success" if r.success else f"FAIL: {r.failure} ({r.detail})"
         print(f"grasp {k:>3} [{gr.preshape}]: {outcome}  lifted={r.lifted} held={r.held} shaken={r.survived_shake}  {r.wall_time:.2f} s")
         d = r.to_dict()

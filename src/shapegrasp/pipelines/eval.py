@@ -488,8 +488,15 @@ class _Worker:
             result = PlanResult(method=self.config.method, gripper=self.gripper.name, grasps=grasps)
         frame = dict(result.frame)
         frame["harness"] = {"object": spec.object, "yaw": spec.yaw, "scale": info["scale"], "gripper": self.config.gripper}
-        if spec.scene is not None:  # execute replays single-object scenes only; the clutter scene is recorded
-            frame["harness"].update(scene=spec.scene, scene_objects=list(spec.scene_objects), target=spec.target)
+        if spec.scene is not None:  # the clutter scene, for execute to rebuild and settle it again
+            frame["harness"].update(
+                scene=spec.scene,
+                scene_objects=list(spec.scene_objects),
+                target=spec.target,
+                scales=[float(i["scale"]) for i in self._scene_info],
+                layout_seed=layout_seed(self.config, spec.scene, spec.yaw),
+                clutter_area=self.config.clutter_area,
+            )
         result = replace(result, frame=frame)
         result.save(self.save_plans / f"{key_filename(spec.key)}.json")
 

@@ -362,6 +362,11 @@ class RunView:
         g = rec.get("grasp")
         if not g:
             raise ConfigError("this trial executed no grasp (the planner returned none)")
+        if rec.get("scene_objects"):
+            raise ConfigError(
+                "the viewer replays single-object trials only; replay a cluttered-table trial with "
+                "`shapegrasp execute` on the plan that `eval --save-plans` wrote"
+            )
         cfg = self.configs[self.label]
         sim = dacite.from_dict(SimConfig, cfg.get("sim", {}), config=dacite.Config(cast=[tuple])) if cfg.get("sim") else SimConfig()
         trial = (
