@@ -100,7 +100,7 @@ def test_flying_pixels_between_objects_are_removed(clutter):
     kept = pin.to_cloud(np.r_[pin.object_points, pin.obstacle_points])
     d = np.linalg.norm(kept[:, None] - stray[None], axis=2).min(axis=0)
     assert (d > 0.004).mean() > 0.9  # almost no stray point survives
-    raw = prepare(np.r_[pts, stray], table="z0", viewpoint=VIEWPOINT, target=[0.0, 0.0, 0.1], outliers=False)
+    raw = prepare(np.r_[pts, stray], table="z0", viewpoint=VIEWPOINT, target=[0.0, 0.0, 0.1], outliers=False, flying=False)
     kept_raw = raw.to_cloud(np.r_[raw.object_points, raw.obstacle_points])
     assert (np.linalg.norm(kept_raw[:, None] - stray[None], axis=2).min(axis=0) < 0.004).sum() >= 6  # without the filter they stay
 

@@ -56,9 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--label", type=int, help="with --mask: the label of the object to grasp")
     p.add_argument(
-        "--drop-flying",
+        "--keep-flying",
         action="store_true",
-        help="drop the depth sensor's flying pixels (mixed returns at depth edges) first; needs a viewpoint (--viewpoint or a depth image)",
+        help="keep the points that look like a depth sensor's flying pixels (dropped by default when the viewpoint is known)",
     )
     p.add_argument(
         "--all", action="store_true", help="plan for every object on the table (every label but 0 with --mask); --out is then a directory"
@@ -111,8 +111,6 @@ def _selection(args) -> None:
         raise ConfigError("--all plans every labelled object; drop --label")
     if args.all and args.refine:
         raise ConfigError("--refine applies to one object; it does not go with --all")
-    if args.drop_flying and args.viewpoint is None and not args.intrinsics:
-        raise ConfigError("--drop-flying needs the sensor position: --viewpoint X Y Z, or a depth image with --intrinsics")
 
 
 def load_labels(args, n_points: int):
@@ -161,7 +159,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
         from shapegrasp.io.prepare import prepare_objects
 
         inputs = prepare_objects(
-            points, table=table, voxel=args.voxel, crop=crop, viewpoint=viewpoint, seed=args.seed, labels=labels, flying=args.drop_flying
+            points,
+            table=table,
+            voxel=args.voxel,
+            crop=crop,
+            viewpoint=viewpoint,
+            seed=args.seed,
+            labels=labels,
+            flying=not args.keep_flying,
         )
         return _plan_all(args, inputs, gripper, config, device, time.perf_counter() - t0 + t_read)
     inp = prepare(
@@ -174,7 +179,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         target=args.target,
         labels=labels,
         label=args.label if labels is not None else None,
-        flying=args.drop_flying,
+        flying=not args.keep_flying,
     )
     t_prep = t_read + time.perf_counter() - t0
     seeds = None

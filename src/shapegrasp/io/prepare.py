@@ -18,7 +18,14 @@ import torch
 from shapegrasp.errors import CloudError, ConfigError
 from shapegrasp.geometry import quaternion as quat
 from shapegrasp.geometry.sampling import fibonacci_sphere
-from shapegrasp.geometry.segment import components, flying_pixels, link_pairs, remove_statistical_outliers, segment_objects
+from shapegrasp.geometry.segment import (
+    SEGMENT_RADIUS,
+    components,
+    flying_pixels,
+    link_pairs,
+    remove_statistical_outliers,
+    segment_objects,
+)
 from shapegrasp.geometry.table import MIN_TABLE_HEIGHT, largest_cluster_near, plane_basis, split_table
 from shapegrasp.io.clouds import validate_cloud
 
@@ -212,6 +219,7 @@ class _Scan:
     viewpoint: np.ndarray | None  # (3,) sensor, the voxels' frame
     viewpoint_cloud: np.ndarray | None  # (3,) sensor, cloud frame
     voxel: float = 0.005
+    flying: np.ndarray | None = None  # (V,) bool: voxels made mostly of flying pixels (None: not searched)
 
 
 def _voxel_labels(inverse: np.ndarray, labels: np.ndarray, n_voxels: int) -> np.ndarray:
@@ -227,7 +235,7 @@ def _voxel_labels(inverse: np.ndarray, labels: np.ndarray, n_voxels: int) -> np.
     return out
 
 
-def _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels, flying=False) -> _Scan:
+def _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels, flying=True) -> _Scan:
     if not voxel > 0:
         raise ConfigError(f"voxel must be positive (got {voxel})")
     pts = validate_cloud(points)  # (N, 3)
@@ -275,16 +283,13 @@ def _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels, fl
         plane = (normal, d)
 
     if plane is None:
-        if flying and vp is not None:
-            keep = ~flying_pixels(pts, vp)
-            pts = pts[keep]
-            labels = None if labels is None else labels[keep]
         vox, inverse = fast_voxel_downsample(pts, voxel, return_inverse=True)
         n = len(vox)
+        fly = _flying_voxels(pts, np.arange(len(pts)), vp, inverse, n) if flying and vp is not None else None
         return _Scan(
             pts_in, n_input, None, None, None, None, vox, np.ones(n, bool), np.zeros(n, bool),
             None if labels is None else _voxel_labels(inverse, labels, n), vp, vp,
-            voxel,
+            voxel, fly,
         )  # fmt: skip
     # Every point into a table frame (z = height above the table top), then one downsample on a
     # grid whose cells straddle the table top (z in ±voxel/2): the table's points share one
@@ -296,22 +301,25 @@ def _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels, fl
     foot = foot - (foot @ normal - d) * normal
     _, R0 = _pose_from_frame(basis, foot)
     local = (pts - foot) @ R0  # (N, 3) table frame
-    if flying and vp is not None:
-        # Mixed returns at depth edges float between an object and the table behind it: drop them
-        # before they are averaged into voxels (the table itself has none worth the search).
-        up = np.flatnonzero(local[:, 2] > MIN_TABLE_HEIGHT)
-        keep = np.ones(len(local), dtype=bool)
-        keep[up[flying_pixels(pts[up], vp)]] = False
-        local = local[keep]
-        labels = None if labels is None else labels[keep]
     local[:, 2] += 0.5 * voxel
     vox, inverse = fast_voxel_downsample(local, voxel, return_inverse=True)
     vox[:, 2] -= 0.5 * voxel
     split = split_table(vox, plane=(np.array([0.0, 0.0, 1.0]), 0.0), orient=False, cluster_radius=None)
+    fly = None
+    if flying and vp is not None:  # the table itself has no flying pixels worth the search
+        fly = _flying_voxels(pts, np.flatnonzero(local[:, 2] > MIN_TABLE_HEIGHT + 0.5 * voxel), vp, inverse, len(vox))
     return _Scan(
         pts_in, n_input, plane, basis, foot, R0, vox, split.object_mask, split.table_mask,
-        None if labels is None else _voxel_labels(inverse, labels, len(vox)), None if vp is None else (vp - foot) @ R0, vp, voxel,
+        None if labels is None else _voxel_labels(inverse, labels, len(vox)), None if vp is None else (vp - foot) @ R0, vp, voxel, fly,
     )  # fmt: skip
+
+
+def _flying_voxels(pts: np.ndarray, idx: np.ndarray, vp: np.ndarray, inverse: np.ndarray, n_voxels: int) -> np.ndarray:
+    """Mask ``(V,)`` of the voxels most of whose points (of the input points ``idx`` searched) are
+    flying pixels of the view from ``vp``."""
+    fly = np.zeros(len(pts))
+    fly[idx[flying_pixels(pts[idx], vp)]] = 1.0
+    return np.bincount(inverse, weights=fly, minlength=n_voxels) > 0.5 * np.bincount(inverse, minlength=n_voxels)
 
 
 def _nearest_cluster(scan: _Scan, above_idx: np.ndarray, cluster_radius: float) -> np.ndarray:
@@ -324,11 +332,35 @@ def _nearest_cluster(scan: _Scan, above_idx: np.ndarray, cluster_radius: float) 
 
 
 def _candidates(scan: _Scan, outliers: bool) -> np.ndarray:
-    """Indices of the voxels that may belong to an object: above the table, stray points removed."""
-    idx = np.flatnonzero(scan.above)
+    """Indices of the voxels that may belong to an object: above the table, flying pixels and
+    stray points removed."""
+    idx = np.flatnonzero(scan.above if scan.flying is None else scan.above & ~scan.flying)
     if outliers and len(idx):
         idx = idx[remove_statistical_outliers(scan.vox[idx], min_distance=OUTLIER_DISTANCE * scan.voxel)]
     return idx
+
+
+def _with_edges(scan: _Scan, idx: np.ndarray, mine: np.ndarray) -> np.ndarray:
+    """The object's voxels ``idx[mine]`` and the flying-pixel voxels that belong with it: each
+    connected patch of them (links within :data:`SEGMENT_RADIUS`) that touches the object more
+    than anything else on the table. They decide neither what the object is nor where its
+    neighbours are, but the object keeps what it kept without the search (a surface seen edge-on
+    that the search took for flying pixels, the veil along its own silhouette)."""
+    obj = idx[mine]
+    if scan.flying is None or not len(obj):
+        return obj
+    fly = np.flatnonzero(scan.above & scan.flying)
+    if not len(fly):
+        return obj
+    from scipy.spatial import cKDTree
+
+    dist, near = cKDTree(scan.vox[idx]).query(scan.vox[fly])
+    touch = dist <= SEGMENT_RADIUS
+    part = components(len(fly), link_pairs(scan.vox[fly], SEGMENT_RADIUS))  # (F,)
+    to_obj = np.bincount(part, weights=touch & mine[near], minlength=part.max() + 1)
+    to_other = np.bincount(part, weights=touch & ~mine[near], minlength=part.max() + 1)
+    keep = (to_obj > 0) & (to_obj >= to_other)
+    return np.sort(np.concatenate([obj, fly[keep[part]]]))
 
 
 def _segments(scan: _Scan, idx: np.ndarray) -> np.ndarray:
@@ -410,7 +442,7 @@ def prepare(
     labels=None,
     label: int | None = None,
     outliers: bool = True,
-    flying: bool = False,
+    flying: bool = True,
     max_obstacle_points: int = 800,
 ) -> PlanningInput:
     """Turn a user cloud into the planners' inputs.
@@ -441,10 +473,11 @@ def prepare(
         labels: ``(N,)`` integer label per input point (an instance segmentation) ...
         label: ... and the label of the object to grasp.
         outliers: drop stray points (statistical outlier removal) above the table first.
-        flying: with a ``viewpoint``, drop the depth sensor's flying pixels above the table first
-            (:func:`~shapegrasp.geometry.segment.flying_pixels`); the cloud must then be one view
-            from that viewpoint. Off by default: on household-val it removed 89 % of the voxels
-            off the true surface but did not raise top-1 success (docs/CLOUDS.md).
+        flying: with a ``viewpoint`` (a single depth view), the voxels made of the sensor's
+            flying pixels (:func:`~shapegrasp.geometry.segment.flying_pixels`) take no part in
+            the segmentation and are no obstacles; those next to the chosen object stay in R.
+            Without a viewpoint nothing is searched. Pass False for a cloud merged from several
+            views that still carries a viewpoint.
         max_obstacle_points: most obstacle points added to C (those within reach of the object).
 
     Returns:
@@ -491,7 +524,7 @@ def prepare(
         mine = _nearest_cluster(scan, idx, cluster_radius)
     else:
         mine = np.ones(len(idx), dtype=bool)
-    return _finish(scan, idx[mine], idx[~mine], voxel, max_scene_points, max_obstacle_points, rng)
+    return _finish(scan, _with_edges(scan, idx, mine), idx[~mine], voxel, max_scene_points, max_obstacle_points, rng)
 
 
 def prepare_objects(
@@ -505,7 +538,7 @@ def prepare_objects(
     labels=None,
     background: int | None = 0,
     outliers: bool = True,
-    flying: bool = False,
+    flying: bool = True,
     max_obstacle_points: int = 800,
     min_points: int = MIN_OBJECT_POINTS,
 ) -> list[PlanningInput]:
@@ -536,5 +569,6 @@ def prepare_objects(
     out = []
     for v in ids:  # a handful of objects: one input each
         mine = seg == v
-        out.append(_finish(scan, idx[mine], idx[~mine], voxel, max_scene_points, max_obstacle_points, np.random.default_rng(seed)))
+        obj = _with_edges(scan, idx, mine)
+        out.append(_finish(scan, obj, idx[~mine], voxel, max_scene_points, max_obstacle_points, np.random.default_rng(seed)))
     return out
