@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from shapegrasp.cli.common import add_device, resolve_device
+from shapegrasp.cli.common import add_device, run_options
 from shapegrasp.cli.sim_cmd import SENSORS
-from shapegrasp.errors import ConfigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,14 +35,7 @@ def cmd_clear(args: argparse.Namespace) -> int:
 
     from shapegrasp.pipelines.clear import ClearConfig, run_clear
 
-    resolve_device(args.device)
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError("--workers must be >= 1")
-    planner = None
-    if args.planner_config:
-        from shapegrasp.planners.config import load_config
-
-        planner = load_config(args.method, args.planner_config)
+    planner = run_options(args)
     base = ClearConfig()
     cfg = ClearConfig(
         gripper=args.gripper,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from shapegrasp.errors import DeviceError
+from shapegrasp.errors import ConfigError, DeviceError
 
 if TYPE_CHECKING:
     import torch
@@ -30,3 +30,16 @@ def resolve_device(name: str) -> torch.device:
     if dev.type not in ("cpu", "cuda"):
         raise DeviceError(f"unsupported device {name!r}; use cpu or cuda")
     return dev
+
+
+def run_options(args: argparse.Namespace):
+    """Checks ``--workers`` and ``--device`` of a run command and loads its ``--planner-config``
+    (YAML planner options of ``--method``; None without one)."""
+    resolve_device(args.device)
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError("--workers must be >= 1")
+    if not args.planner_config:
+        return None
+    from shapegrasp.planners.config import load_config
+
+    return load_config(args.method, args.planner_config)

@@ -155,32 +155,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
         if not hasattr(config, "init"):
             raise ConfigError(f"--init applies to sgd-icp, as-icp and hybrid, not {args.method}")
         config = dataclasses.replace(config, init=dataclasses.replace(config.init, method=args.init))
+    common = dict(table=table, voxel=args.voxel, crop=crop, viewpoint=viewpoint, seed=args.seed, labels=labels, flying=not args.keep_flying)
     if args.all:
         from shapegrasp.io.prepare import prepare_objects
 
-        inputs = prepare_objects(
-            points,
-            table=table,
-            voxel=args.voxel,
-            crop=crop,
-            viewpoint=viewpoint,
-            seed=args.seed,
-            labels=labels,
-            flying=not args.keep_flying,
-        )
+        inputs = prepare_objects(points, **common)
         return _plan_all(args, inputs, gripper, config, device, time.perf_counter() - t0 + t_read)
-    inp = prepare(
-        points,
-        table=table,
-        voxel=args.voxel,
-        crop=crop,
-        viewpoint=viewpoint,
-        seed=args.seed,
-        target=args.target,
-        labels=labels,
-        label=args.label if labels is not None else None,
-        flying=not args.keep_flying,
-    )
+    inp = prepare(points, target=args.target, label=args.label if labels is not None else None, **common)
     t_prep = t_read + time.perf_counter() - t0
     seeds = None
     if args.refine:

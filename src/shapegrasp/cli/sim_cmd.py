@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shapegrasp.cli.common import add_device, resolve_device
+from shapegrasp.cli.common import add_device, run_options
 from shapegrasp.errors import ConfigError, InputFileError
 
 
@@ -278,14 +278,7 @@ def cmd_execute(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from shapegrasp.pipelines.eval import EvalConfig, run_eval
 
-    resolve_device(args.device)
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError("--workers must be >= 1")
-    planner = None
-    if args.planner_config:
-        from shapegrasp.planners.config import load_config
-
-        planner = load_config(args.method, args.planner_config)
+    planner = run_options(args)
     cfg = EvalConfig(
         gripper=args.gripper,
         objects=args.objects,

@@ -172,8 +172,8 @@ def scene_objects(config: ClearConfig, objects: Sequence[str], index: int, built
     each kept when it still fits into the area beside those already drawn (the scene's layout
     places them all without overlap), until there are ``clutter`` of them.
 
-    ``built``: SimObjects by name (loaded and, with ``rescale``, scaled as the scene will use them);
-    None loads them."""
+    ``built``: :func:`~shapegrasp.pipelines.eval.prepare_object` results by name (the objects
+    loaded and, with ``rescale``, scaled as the scene will use them), filled as objects are loaded."""
     from shapegrasp.grippers import load_gripper
     from shapegrasp.pipelines.eval import fits_together
 
@@ -191,8 +191,8 @@ def scene_objects(config: ClearConfig, objects: Sequence[str], index: int, built
             o = objects[int(i)]
             if o not in built:
                 gripper = gripper or load_gripper(config.gripper)
-                built[o] = prepare_object(o, gripper, config.rescale, config.fit_fraction)[0]
-            if fits_together([built[m] for m in (*names, o)], [seed], config.area):
+                built[o] = prepare_object(o, gripper, config.rescale, config.fit_fraction)
+            if fits_together([built[m][0] for m in (*names, o)], [seed], config.area):
                 names.append(o)
                 if len(names) == config.clutter:
                     return names
@@ -221,12 +221,18 @@ def _assign(cluster: np.ndarray, points: np.ndarray, instance: np.ndarray) -> in
     return int(np.argmax(votes))
 
 
-def clear_scene(config: ClearConfig, index: int, objects: Sequence[str], planner: ClearPlanner, gripper) -> dict[str, Any]:
-    """Clear scene ``index`` (see the module docstring); returns its ``scenes.jsonl`` record."""
+def clear_scene(
+    config: ClearConfig, index: int, objects: Sequence[str], planner: ClearPlanner, gripper, loaded: dict | None = None
+) -> dict[str, Any]:
+    """Clear scene ``index`` (see the module docstring); returns its ``scenes.jsonl`` record.
+
+    ``loaded``: objects already prepared, by name (:func:`scene_objects`' ``built``; a worker keeps
+    one across its scenes)."""
     t_start = time.perf_counter()
-    names = scene_objects(config, objects, index)
+    loaded = {} if loaded is None else loaded
+    names = scene_objects(config, objects, index, loaded)
     rec: dict[str, Any] = {"scene": index, "objects": names}
-    built = [prepare_object(n, gripper, config.rescale, config.fit_fraction) for n in names]
+    built = [loaded[n] for n in names]
     rec["scales"] = [b[1] for b in built]
     scene = Scene(built[0][0], gripper, config.sim, neighbours=[b[0] for b in built[1:]])
     layout_seed = _layout_seed(config, index)
@@ -337,7 +343,7 @@ def _init_worker(config: ClearConfig, objects: list[str], planner: ClearPlanner,
 
         mujoco.set_mju_user_warning(lambda msg: None)
         torch.set_num_threads(max(1, threads))
-        _WORKER = (config, objects, planner, load_gripper(config.gripper))
+        _WORKER = (config, objects, planner, load_gripper(config.gripper), {})
     except BaseException as e:  # noqa: BLE001 - re-raised in _run_in_worker
         _WORKER_ERROR = e
 
@@ -345,8 +351,8 @@ def _init_worker(config: ClearConfig, objects: list[str], planner: ClearPlanner,
 def _run_in_worker(index: int) -> dict[str, Any]:
     if _WORKER is None:
         raise _WORKER_ERROR if _WORKER_ERROR is not None else RuntimeError("clear worker not initialised")
-    config, objects, planner, gripper = _WORKER
-    return clear_scene(config, index, objects, planner, gripper)
+    config, objects, planner, gripper, loaded = _WORKER
+    return clear_scene(config, index, objects, planner, gripper, loaded)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -526,8 +532,9 @@ def run_clear(
             if not todo:
                 pass
             elif n_workers == 1:
+                loaded: dict = {}
                 for i in todo:
-                    emit(clear_scene(config, i, runnable, planner, gripper))
+                    emit(clear_scene(config, i, runnable, planner, gripper, loaded))
             else:
                 threads = max(1, _default_workers() // n_workers)
                 methods = mp.get_all_start_methods()
