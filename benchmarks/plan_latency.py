@@ -92,15 +92,21 @@ def household(args) -> int:
     from shapegrasp.io.prepare import prepare
     from shapegrasp.pipelines.eval import prepare_object
     from shapegrasp.planners import plan
-    from shapegrasp.sim.camera import CameraConfig, render_depth
+    from shapegrasp.sim.camera import CameraConfig, full_cloud, render_depth
     from shapegrasp.sim.scene import Scene
 
-    g = load_gripper("franka")
+    g = load_gripper(args.gripper)
     views = []
     for i, name in enumerate(household_names("household-val")[: args.household]):
         obj, _, _ = prepare_object(name, g, rescale=False)
         sc = Scene(obj, g)
         sc.reset(0.0)
+        if args.full:
+            pts = full_cloud(sc.object, 2048, sc.object_pose(), seed=i)
+            t0 = time.perf_counter()
+            inp = prepare(pts, table="z0")
+            views.append((inp, time.perf_counter() - t0, len(pts)))
+            continue
         v = render_depth(sc, CameraConfig(elevation=45.0), seed=i)
         t0 = time.perf_counter()
         inp = prepare(v.points, table="z0", viewpoint=v.camera_position)
@@ -108,7 +114,7 @@ def household(args) -> int:
     r_pts = [len(v[0].object_points) for v in views]
     print(
         f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {args.threads} threads, "
-        f"device {args.device}\n# command: python {' '.join(sys.argv)}\n# {len(views)} household-val views: object points in the view "
+        f"device {args.device}, gripper {g.name}\n# command: python {' '.join(sys.argv)}\n# {len(views)} household-val {'full clouds' if args.full else 'views'}: object points "
         f"{min(v[2] for v in views)}-{max(v[2] for v in views)} (median {statistics.median(v[2] for v in views):.0f}); "
         f"R after the 5 mm grid {min(r_pts)}-{max(r_pts)} (median {statistics.median(r_pts):.0f}); "
         f"prepare() p50 {1000 * statistics.median(v[1] for v in views):.0f} ms"
@@ -143,8 +149,10 @@ def main() -> int:
         "--household",
         type=int,
         metavar="N",
-        help="instead: time every method (Franka, defaults) over the views of the first N household-val objects",
+        help="instead: time every method (defaults) over the views of the first N household-val objects",
     )
+    ap.add_argument("--gripper", default="franka", help="--household: the gripper (default franka)")
+    ap.add_argument("--full", action="store_true", help="--household: the object's full cloud instead of a depth view")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     if args.household:

@@ -16,7 +16,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("source")
     ap.add_argument("out")
-    ap.add_argument("--view", default="yaw0_elev0", help="which view of each object")
+    ap.add_argument("--view", nargs="+", default=["yaw0_elev0"], help="which view of each object (the first usable of these)")
     args = ap.parse_args()
     seen = set()
     with h5py.File(args.source, "r") as src, h5py.File(args.out, "w") as dst:
@@ -24,11 +24,16 @@ def main() -> None:
             dst.attrs[k] = src.attrs[k]
         for og in sorted(src["views"]):
             category = og.split("__", 1)[1].rsplit("_", 1)[0]
-            g = src["views"][og].get(args.view)
-            if category in seen or g is None or not g.attrs.get("complete") or g.attrs["n_success"] in (0, g.attrs["n_grasps"]):
+            usable = [
+                v
+                for v in args.view
+                if (g := src["views"][og].get(v)) is not None and g.attrs.get("complete") and 0 < g.attrs["n_success"] < g.attrs["n_grasps"]
+            ]
+            if category in seen or not usable:
                 continue
             seen.add(category)
-            out = dst.require_group("views").require_group(og).create_group(args.view)
+            g = src["views"][og][usable[0]]
+            out = dst.require_group("views").require_group(og).create_group(usable[0])
             for name in ("object_points", "com"):
                 out.create_dataset(name, data=g[name][()], compression="gzip" if g[name].ndim > 1 else None)
             for sub in ("grasps", "labels"):

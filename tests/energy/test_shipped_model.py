@@ -1,10 +1,12 @@
-"""The shipped Franka energy model does its job: on held-out household grasps the harness
-labelled (one household-val view per category, tests/energy/data/, cut by
-scripts/energy_test_sample.py), the energy orders held grasps below failed ones."""
+"""The shipped energy models do their job: on held-out household grasps the harness labelled
+(one household-val view per category, tests/energy/data/, cut by scripts/energy_test_sample.py),
+the energy orders held grasps below failed ones."""
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import pytest
 
 from shapegrasp.energy.checkpoint import load_checkpoint, pretrained_path
 from shapegrasp.grippers import load_gripper
@@ -12,6 +14,7 @@ from shapegrasp.pipelines.dataset import load_views
 from shapegrasp.pipelines.train import ranking_report
 
 SAMPLE = Path(__file__).parent / "data" / "household_val_sample.h5"
+DATA = Path(__file__).parent / "data"
 
 
 def test_shipped_model_ranks_held_out_household_grasps():
@@ -24,6 +27,22 @@ def test_shipped_model_ranks_held_out_household_grasps():
     rep = ranking_report(model, views, load_gripper("franka"))
     assert rep["auc_views"] == 16
     assert rep["auc"] > 0.85  # measured 0.90; the box-compound model it replaced 0.755, a random one about 0.5
+
+
+@pytest.mark.parametrize(("gripper", "measured"), [("kg3", 0.844)])
+def test_shipped_models_of_the_other_hands_rank_held_out_household_grasps(gripper, measured):
+    """Models trained on the harness's outcomes for that hand (8 064 labelled household-train
+    grasps, docs/ENERGY.md), judged on grasps the harness labelled for it on household-val views."""
+    model, cfg = load_checkpoint(pretrained_path(gripper), gripper=gripper)
+    assert cfg["gripper"] == gripper and cfg["model"]["variant"] == "local"
+    data = cfg["training"]["data"]
+    assert data["grasps"] >= 8000 and data["objects"] == 192
+    views, meta = load_views(DATA / f"household_val_sample_{gripper}.h5")
+    assert meta["config"]["gripper"] == gripper and len(views) >= 12
+    assert len({v.object.rsplit("_", 1)[0] for v in views}) == len(views)  # one view per category
+    rep = ranking_report(model, views, load_gripper(gripper))
+    assert rep["auc_views"] == len(views)
+    assert rep["auc"] > measured - 0.05  # an untrained model of the same architecture: 0.39
 
 
 def test_train_cli_on_labelled_household_grasps(tmp_path, capsys):

@@ -149,3 +149,14 @@ def test_unknown_sources_are_refused(tmp_path):
     bad = DatagenConfig(**{**CFG.__dict__, "sources": (("as-icp", 0.5), ("magic", 0.5))})
     with pytest.raises(ConfigError, match="unknown grasp source 'magic'"):
         generate(bad, OBJECTS, tmp_path / "d.h5", workers=1, progress=False)
+
+
+def test_a_second_data_set_from_the_hybrids_own_grasps(tmp_path):
+    """Thesis §5.4.2, Dataset 2: grasps proposed by the hybrid itself (``--sources hybrid:...``),
+    labelled by the harness like any other source."""
+    cfg = DatagenConfig(**{**CFG.__dict__, "yaws": (0.0,), "sources": (("hybrid", 0.5), ("perturb", 0.5))})
+    s = generate(cfg, OBJECTS, tmp_path / "d2.h5", workers=1, progress=False)
+    assert s["views"] == 1
+    (view,), meta = load_views(tmp_path / "d2.h5")
+    assert meta["config"]["sources"] == [["hybrid", 0.5], ["perturb", 0.5]]
+    assert list(view.sources) == ["hybrid", "perturb"] and np.bincount(view.source, minlength=2)[0] == 3

@@ -209,3 +209,57 @@ def test_plan_antipodal_from_the_command_line(tmp_path, capsys):
     out2 = tmp_path / "random.json"
     assert main(["plan", "--cloud", str(cloud), "--table", "z0", "--method", "random", "--out", str(out2)]) == 0
     assert json.loads(out2.read_text())["method"] == "random"
+
+
+def _closes_across_opposite_faces(franka, grasps, tol_deg):
+    """Independent geometry: the closing axis is a face normal of the true box and both of its
+    faces lie between the fingers, one on each side of the grasp centre."""
+    hand = hand_geometry(franka, torch.device("cpu"), torch.float64)
+    for gr in grasps:
+        R = Q.to_rotmat(torch.as_tensor(gr.pose[3:])).numpy()
+        closing = R[:, 1]
+        axis = int(np.abs(closing).argmax())
+        angle = math.degrees(math.acos(min(1.0, abs(closing[axis]))))
+        assert angle < tol_deg, f"closing axis {angle:.1f} degrees off the face normal"
+        k = gr.preshape_index
+        ys = []
+        for sign in (-1.0, 1.0):
+            local = (face_samples(axis, sign) - gr.tcp) @ R  # TCP frame
+            x, y, z = local.T
+            inside = (x >= hand.x_lo[k].item()) & (x <= hand.x_hi[k].item())
+            inside &= (z >= hand.z_palm[k].item()) & (z <= hand.z_tip[k].item())
+            assert inside.sum() >= 3, f"face {sign:+.0f} of axis {axis} misses the fingers"
+            ys.append(y[inside].mean())
+        assert ys[0] * ys[1] < 0, "both faces on the same side of the grasp centre"
+
+
+def test_splitpso_finds_the_two_opposite_faces_of_a_box(box, franka):
+    kind, inp = box
+    res = plan(inp, franka, method="splitpso", seed=0)
+    assert res.method == "splitpso" and len(res.grasps) >= 10
+    _closes_across_opposite_faces(franka, res.grasps[:5], tol_deg=35.0)
+    assert_collision_free(franka, inp, res.grasps[:10])
+    st = res.stats
+    assert st["swarms"] == 16 and st["swarm_size"] == 20 and sum(st["preshapes_chosen"]) == 16
+    assert len(st["loss_history"]) == 60 + 20
+    # each swarm's best only improves (a swarm remembers its best)
+    assert np.all(np.diff(st["loss_history"][:60]) <= 1e-12)
+
+
+def test_splitpso_is_seeded_and_runs_for_a_three_finger_hand(box_input):
+    def run(seed, gripper="franka"):
+        d = plan(box_input, gripper, method="splitpso", seed=seed, config={"palm_iterations": 10, "refine_iterations": 5}).to_dict()
+        d.pop("timing")
+        d["stats"].pop("stage_seconds", None)
+        return d
+
+    a, b, c = run(3), run(3), run(4)
+    assert a == b
+    assert [g["pose"] for g in a["grasps"]] != [g["pose"] for g in c["grasps"]]
+    g = load_gripper("kg3")
+    res = plan(box_input, g, method="splitpso", seed=0, config={"palm_iterations": 20, "refine_iterations": 5})
+    assert len(res.grasps) >= 3
+    assert_collision_free(g, box_input, res.grasps[:3])
+    for bad in ({"swarm_size": 1}, {"palm_iterations": 0}, {"inertia": -0.1}, {"swarms": 3}):
+        with pytest.raises(ConfigError):
+            config_from_dict("splitpso", bad)

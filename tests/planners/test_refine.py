@@ -64,3 +64,29 @@ def test_refine_mistakes_are_config_errors(sim_gripper, box_input, seeds):
         plan(box_input, sim_gripper("kg3"), method="sgd-icp", refine=seeds)
     with pytest.raises(ConfigError, match="no grasps"):
         plan(box_input, sim_gripper("franka"), method="sgd-icp", refine=[])
+
+
+def test_the_refined_method_plans_with_its_source_then_refines_the_best_seeds(sim_gripper):
+    from shapegrasp.io.prepare import prepare
+    from shapegrasp.planners.config import config_from_dict
+    from tests.planners.conftest import box_scene
+
+    pts, _ = box_scene(partial=False)
+    inp = prepare(pts, table="z0")
+    g = sim_gripper("franka")
+    source = plan(inp, g, method="antipodal", seed=0)
+    res = plan(inp, g, method="refined", config={"seeds": 6, "refiner_config": FAST}, seed=0)
+    assert res.method == "refined" and res.stats["source"] == {"method": "antipodal", "returned": len(source.grasps), "seeds": 6}
+    info = res.stats["refine"]
+    assert info["seeds"] == 6 and 1 <= len(res.grasps) <= 6 and info["improved"] >= 1
+    start = [source.grasps[i].matching_error for i in range(6)]
+    for gr in res.grasps:
+        assert gr.clearance >= 0 and gr.matching_error <= start[gr.particle] + 1e-6
+    assert res.timing["total"] >= res.timing["source_optimise"] > 0
+    # the recorded config is the effective one, every default of source and refiner included
+    assert res.config["source_config"] == config_from_dict("refined", {}).source_config
+    assert res.config["refiner_config"]["sgd_iterations"] == 15 and "svgd_iterations" in res.config["refiner_config"]
+    assert config_from_dict("refined", res.config) == config_from_dict("refined", {"seeds": 6, "refiner_config": FAST})
+    for bad in ({"source": "refined"}, {"source": "nope"}, {"refiner": "antipodal"}, {"seeds": 0}, {"source_config": {"nope": 1}}):
+        with pytest.raises(ConfigError):
+            config_from_dict("refined", bad)

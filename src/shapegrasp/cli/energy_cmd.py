@@ -5,9 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from shapegrasp.cli.common import add_device, resolve_device
 from shapegrasp.errors import ConfigError
+
+if TYPE_CHECKING:
+    from shapegrasp.energy.model import EnergyModelConfig
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -46,9 +50,23 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="pose into the MLP (fast), posed gripper cloud (thesis), or pose plus the object points between the fingers",
     )
     t.add_argument("--object-points", type=int, default=256, help="object points the object encoder sees")
+    t.add_argument(
+        "--no-gripper-cloud",
+        action="store_true",
+        help="no gripper encoder: the energy sees the object and the pose only (thesis Fig. 5.3 top row; not with --variant posed)",
+    )
+    t.add_argument(
+        "--encoder-width",
+        type=int,
+        metavar="N",
+        help="width of the last per-point layer of the object and gripper encoders (default 256; Table 5.1's 'Ours 512': 512)",
+    )
     t.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     t.add_argument("--eval-data", nargs="+", help="datagen file(s) of held-out objects: report how the model ranks their grasps")
     t.add_argument("--epochs", type=int, default=25)
+    t.add_argument(
+        "--keep-last", action="store_true", help="keep the last epoch's weights (default: the epoch with the lowest validation loss)"
+    )
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--positives-per-group", type=int, default=24)
@@ -119,11 +137,11 @@ def _parse_sources(text: str) -> tuple[tuple[str, float], ...]:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from shapegrasp.energy.model import EnergyModelConfig
     from shapegrasp.grippers import load_gripper
     from shapegrasp.pipelines.dataset import PairConfig, load_views
     from shapegrasp.pipelines.train import TrainConfig, train
 
+    model_cfg = _model_config(args)
     only = None
     if args.objects:
         from shapegrasp.data.objects import resolve_objects
@@ -146,7 +164,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         seed=args.seed,
         pairs=PairConfig(scheme=args.scheme, positives_per_group=args.positives_per_group, hard_negatives=args.hard_negatives),
         threads=args.threads,
-        model=EnergyModelConfig(variant=args.variant, object_points=args.object_points),
+        keep_best=not args.keep_last,
+        model=model_cfg,
     )
     n_grasps = sum(len(v.success) for v in views)
     n_pos = sum(int(v.success.sum()) for v in views)
@@ -162,10 +181,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     for path in args.eval_data or []:
         eval_views += load_views(path)[0]
     model, history = train(views, gripper, cfg, args.out, device=resolve_device(args.device), data_summary=summary)
-    last = history[-1]
+    finite = [h for h in history if h["val_loss"] == h["val_loss"]]
+    kept = min(finite, key=lambda h: h["val_loss"]) if cfg.keep_best and finite else history[-1]
     print(
-        f"trained {args.variant} model on {len(views)} views ({n_pos} of {n_grasps} grasps successful), scheme {args.scheme}: "
-        f"final train loss {last['train_loss']:.3f}, validation loss {last['val_loss']:.3f}, energy gap {last['val_gap']:.3f}"
+        f"trained {args.variant} model{'' if model_cfg.gripper_cloud else ' without the gripper cloud'} on {len(views)} views ({n_pos} of {n_grasps} grasps successful), scheme {args.scheme}: "
+        f"kept epoch {kept['epoch']} of {len(history)}: train loss {kept['train_loss']:.3f}, validation loss {kept['val_loss']:.3f}, energy gap {kept['val_gap']:.3f}"
     )
     if eval_views:
         from shapegrasp.pipelines.train import record_evaluation
@@ -175,6 +195,18 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"held-out ranking ({rep['views']} views): AUC {rep['auc']:.3f}; top-1 of AS-ICP's proposals by score - w*E, w = {top}")
     print(f"wrote {args.out}/model.safetensors, config.json, log.csv, training.png")
     return 0
+
+
+def _model_config(args: argparse.Namespace) -> EnergyModelConfig:
+    """The energy model's architecture from ``train``'s options (checked before any data is read)."""
+    from shapegrasp.energy.model import EnergyModelConfig
+
+    kw = {"variant": args.variant, "object_points": args.object_points, "gripper_cloud": not args.no_gripper_cloud}
+    if args.encoder_width is not None:
+        if args.encoder_width < 8:
+            raise ConfigError(f"--encoder-width must be at least 8, not {args.encoder_width}")
+        kw["conv_widths"] = EnergyModelConfig.conv_widths[:-1] + (args.encoder_width,)
+    return EnergyModelConfig(**kw)
 
 
 def cmd_energy_map(args: argparse.Namespace) -> int:

@@ -13,7 +13,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from shapegrasp.energy.model import EnergyModel, EnergyModelConfig
-from shapegrasp.errors import CheckpointError
+from shapegrasp.errors import CheckpointError, ConfigError
 
 __all__ = ["save_checkpoint", "load_checkpoint", "pretrained_path", "FORMAT"]
 
@@ -70,7 +70,7 @@ def load_checkpoint(folder: str | Path, device: str | torch.device = "cpu", grip
         raise CheckpointError(f"model {folder} was trained for gripper {cfg.get('gripper')!r}, not {gripper!r}")
     try:
         model = EnergyModel(EnergyModelConfig.from_dict(cfg.get("model", {})))
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, ConfigError) as e:
         raise CheckpointError(f"bad model config in {folder / CONFIG}: {e}") from None
     try:
         state = load_file(str(folder / WEIGHTS))

@@ -3,7 +3,8 @@
 The object cloud is encoded once per plan and every preshape's gripper cloud once (the ``pose``
 and ``local`` variants), so an evaluation costs one small MLP pass and its backward, plus, for
 ``local``, one pass of the small encoder over each query's neighbourhood. The ``posed`` variant
-re-encodes the posed gripper cloud of every query at every call.
+re-encodes the posed gripper cloud of every query at every call. A model trained without the
+gripper cloud (``gripper_cloud=False``) encodes no preshape; its energy ignores ``preshape``.
 """
 
 from __future__ import annotations
@@ -69,10 +70,13 @@ class EnergyField:
         obj = torch.as_tensor(R[pick], dtype=dt, device=dev) - self.com
         self.points = object_points.detach().to(dt)  # the whole cloud: the local variant's neighbourhoods
         self.support_z = self.points[:, 2].min()
-        self.grip = torch.as_tensor(gripper_clouds(gripper, cfg.gripper_points), dtype=dt, device=dev)  # (P, M, 3)
+        self.grip = (
+            torch.as_tensor(gripper_clouds(gripper, cfg.gripper_points), dtype=dt, device=dev) if cfg.gripper_cloud else None
+        )  # (P, M, 3)
         with torch.no_grad():
             self.f_obj = model.encode_object(obj[None])  # (1, F)
-            self.f_grip = model.encode_gripper(self.grip) if cfg.variant in ("pose", "local") else None  # (P, F)
+            # (P, F), or None: posed re-encodes per query; without the gripper cloud there is none
+            self.f_grip = model.encode_gripper(self.grip) if cfg.variant in ("pose", "local") and cfg.gripper_cloud else None
 
     def energy(self, theta: Tensor, preshape: Tensor) -> Tensor:
         """``E (J,)`` of TCP-frame poses ``theta (J, 7)`` with preshapes ``preshape (J,)``."""
@@ -81,11 +85,12 @@ class EnergyField:
         tcp_rel = th[:, :3] - self.com
         q = th[:, 3:]
         f_obj = self.f_obj.expand(len(th), -1)
+        f_grip = None if self.f_grip is None else self.f_grip[preshape]
         if cfg.variant == "local":
             local, ctx = local_inputs(self.points, th[:, :3], Q.to_rotmat(q), self.com, self.support_z, cfg.local_points, cfg.length_scale)
-            return self.model.energy_local(f_obj, self.f_grip[preshape], local, ctx)
+            return self.model.energy_local(f_obj, f_grip, local, ctx)
         if cfg.variant == "pose":
-            return self.model.energy_from_features(f_obj, self.f_grip[preshape], pose_features(tcp_rel, q, cfg.length_scale))
+            return self.model.energy_from_features(f_obj, f_grip, pose_features(tcp_rel, q, cfg.length_scale))
         posed = Q.rotate(q[:, None, :], self.grip[preshape]) + tcp_rel[:, None, :]
         return self.model.energy_from_features(f_obj, self.model.encode_gripper(posed))
 

@@ -21,6 +21,11 @@ Three variants of how the grasp pose θ enters (SPEC: "Pitfalls"):
   on air a centimetre away; the local cloud can, and it moves with θ, so ``∂E/∂θ`` follows the
   surface. Cost per particle: one pass of the small encoder over ``local_points`` points.
 
+``gripper_cloud=False`` is the thesis's ablation "training without the gripper point cloud"
+(§5.4, Figure 5.3, top row): no gripper encoder, and the MLP sees the object feature and the pose
+features (``pose``), or those of ``local`` less the gripper feature. The preshape then does not
+enter the energy at all. ``posed`` has no pose input but the posed gripper cloud, so it needs it.
+
 Clouds are expressed relative to the object's centre-of-mass estimate, in metres, scaled by
 ``1 / length_scale`` so that the network sees numbers of order one.
 """
@@ -32,6 +37,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import Tensor, nn
 
+from shapegrasp.errors import ConfigError
 from shapegrasp.geometry import quaternion as Q
 
 __all__ = ["EnergyModelConfig", "PointNetEncoder", "EnergyModel", "pose_features", "local_inputs", "VARIANTS"]
@@ -52,6 +58,13 @@ class EnergyModelConfig:
     length_scale: float = 0.1  # metres per network unit
     local_points: int = 32  # local variant: object points nearest the TCP, in the grasp frame
     local_widths: tuple[int, ...] = (32, 64)  # local variant: the local encoder's per-point layers
+    gripper_cloud: bool = True  # False: no gripper encoder (thesis Fig. 5.3 top row, "without the gripper point cloud")
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.gripper_cloud, bool):
+            raise ConfigError(f"gripper_cloud must be true or false, not {self.gripper_cloud!r}")
+        if self.variant == "posed" and not self.gripper_cloud:
+            raise ConfigError("the posed variant needs the gripper cloud (the pose enters only through it); use variant pose or local")
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -130,7 +143,7 @@ def local_inputs(
 
 
 class EnergyModel(nn.Module):
-    """``E(object cloud, grasp)``; see the module docstring for the two variants."""
+    """``E(object cloud, grasp)``; see the module docstring for the variants and ``gripper_cloud``."""
 
     def __init__(self, config: EnergyModelConfig = EnergyModelConfig()):
         super().__init__()
@@ -138,8 +151,11 @@ class EnergyModel(nn.Module):
             raise ValueError(f"unknown variant {config.variant!r}")
         self.config = config
         self.object_encoder = PointNetEncoder(config.conv_widths, config.feature_dim)
-        self.gripper_encoder = PointNetEncoder(config.conv_widths, config.feature_dim)
-        d_in = 2 * config.feature_dim + {"pose": 9, "posed": 0, "local": config.feature_dim + LOCAL_CONTEXT}[config.variant]
+        self.gripper_encoder: PointNetEncoder | None = (
+            PointNetEncoder(config.conv_widths, config.feature_dim) if config.gripper_cloud else None
+        )
+        d_in = (2 if config.gripper_cloud else 1) * config.feature_dim
+        d_in += {"pose": 9, "posed": 0, "local": config.feature_dim + LOCAL_CONTEXT}[config.variant]
         if config.variant == "local":
             self.local_encoder = PointNetEncoder(config.local_widths, config.feature_dim)
         layers: list[nn.Module] = []
@@ -154,17 +170,33 @@ class EnergyModel(nn.Module):
         """``(B, N, 3)`` object points relative to the CoM (m) → ``(B, F)``."""
         return self.object_encoder(object_rel / self.config.length_scale)
 
-    def encode_gripper(self, gripper_pts: Tensor) -> Tensor:
-        """``(B, M, 3)`` gripper points (m): in the TCP frame for ``pose``, posed relative to the CoM for ``posed``."""
+    def encode_gripper(self, gripper_pts: Tensor) -> Tensor | None:
+        """``(B, M, 3)`` gripper points (m): in the TCP frame for ``pose``, posed relative to the CoM for ``posed``
+        → ``(B, F)``; ``None`` for a model without the gripper cloud (``gripper_cloud=False``)."""
+        if self.gripper_encoder is None:
+            return None
         return self.gripper_encoder(gripper_pts / self.config.length_scale)
 
-    def energy_from_features(self, f_obj: Tensor, f_grip: Tensor, pose_feat: Tensor | None = None) -> Tensor:
-        parts = [f_obj, f_grip] if pose_feat is None else [f_obj, f_grip, pose_feat]
+    def _grip_part(self, f_grip: Tensor | None) -> list[Tensor]:
+        if (f_grip is None) != (self.gripper_encoder is None):
+            raise ValueError(
+                "gripper features given to a model without the gripper cloud"
+                if f_grip is not None
+                else "this model needs the gripper features (encode_gripper)"
+            )
+        return [] if f_grip is None else [f_grip]
+
+    def energy_from_features(self, f_obj: Tensor, f_grip: Tensor | None, pose_feat: Tensor | None = None) -> Tensor:
+        """Energies ``(B,)`` from ``f_obj (B, F)``, ``f_grip (B, F)`` (``None`` without the gripper
+        cloud) and, for ``pose``, :func:`pose_features` ``(B, 9)``."""
+        parts = [f_obj, *self._grip_part(f_grip)] + ([] if pose_feat is None else [pose_feat])
         return self.energy_head(torch.cat(parts, dim=-1)).squeeze(-1)
 
-    def energy_local(self, f_obj: Tensor, f_grip: Tensor, local: Tensor, ctx: Tensor) -> Tensor:
-        """Local variant: energies from the encoded object and preshape, and :func:`local_inputs`."""
-        return self.energy_head(torch.cat([f_obj, f_grip, self.local_encoder(local), ctx], dim=-1)).squeeze(-1)
+    def energy_local(self, f_obj: Tensor, f_grip: Tensor | None, local: Tensor, ctx: Tensor) -> Tensor:
+        """Local variant: energies ``(B,)`` from the encoded object ``(B, F)`` and preshape ``(B, F)``
+        (``None`` without the gripper cloud), and :func:`local_inputs` ``(B, k, 3)``, ``(B, 7)``."""
+        parts = [f_obj, *self._grip_part(f_grip), self.local_encoder(local), ctx]
+        return self.energy_head(torch.cat(parts, dim=-1)).squeeze(-1)
 
     # -- the whole model ----------------------------------------------------------------------
     def forward(self, object_rel: Tensor, gripper_tcp: Tensor, tcp_rel: Tensor, q: Tensor, support_z: Tensor | None = None) -> Tensor:
@@ -172,7 +204,8 @@ class EnergyModel(nn.Module):
 
         Args:
             object_rel: ``(B, N, 3)`` object points relative to the CoM, m.
-            gripper_tcp: ``(B, M, 3)`` the preshape's gripper cloud in its TCP frame, m.
+            gripper_tcp: ``(B, M, 3)`` the preshape's gripper cloud in its TCP frame, m (unused
+                without the gripper cloud).
             tcp_rel: ``(B, 3)`` TCP position relative to the CoM, m.
             q: ``(B, 4)`` grasp rotation (wxyz) in the object frame.
             support_z: local variant: ``(B,)`` height of the lowest object point relative to the

@@ -9,6 +9,7 @@ Validation uses whole groups held out from training.
 from __future__ import annotations
 
 import csv
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +41,7 @@ class TrainConfig:
     val_fraction: float = 0.1  # fraction of groups held out for validation
     seed: int = 0
     threads: int | None = None  # torch threads (None: torch's default)
+    keep_best: bool = True  # the checkpoint is the epoch with the lowest validation loss (else the last)
     pairs: PairConfig = field(default_factory=PairConfig)
     model: EnergyModelConfig = field(default_factory=EnergyModelConfig)
 
@@ -66,6 +68,13 @@ class LocalClouds:
             support[i] = rel[:, 2].min() if len(rel) else 0.0
         self.points = torch.as_tensor(pts, device=device)
         self.support = torch.as_tensor(support, device=device)
+
+
+def _preshape_features(model: EnergyModel, grip: torch.Tensor, pre_p: torch.Tensor, pre_n: torch.Tensor) -> torch.Tensor | None:
+    """``(2B, F)`` gripper features of the positives' then the negatives' preshapes (every preshape's
+    cloud ``grip (P, M, 3)`` encoded once per batch); ``None`` for a model without the gripper cloud."""
+    f_grip = model.encode_gripper(grip)  # (P, F)
+    return None if f_grip is None else torch.cat([f_grip[pre_p], f_grip[pre_n]])
 
 
 def pair_energies(
@@ -115,13 +124,13 @@ def pair_energies(
             cfg.local_points,
             cfg.length_scale,
         )
-        f_grip = model.encode_gripper(grip)
-        e = model.energy_local(torch.cat([f_obj_p, f_obj_n]), torch.cat([f_grip[prp], f_grip[prn]]), loc, ctx)
+        e = model.energy_local(torch.cat([f_obj_p, f_obj_n]), _preshape_features(model, grip, prp, prn), loc, ctx)
     elif cfg.variant == "pose":
-        f_grip = model.encode_gripper(grip)  # (P, F): every preshape once per batch
         feats_p = pose_features(tp, qp, cfg.length_scale)
         feats_n = pose_features(tn, qn, cfg.length_scale)
-        e = model.energy_from_features(torch.cat([f_obj_p, f_obj_n]), torch.cat([f_grip[prp], f_grip[prn]]), torch.cat([feats_p, feats_n]))
+        e = model.energy_from_features(
+            torch.cat([f_obj_p, f_obj_n]), _preshape_features(model, grip, prp, prn), torch.cat([feats_p, feats_n])
+        )
     else:
         posed_p = Q.rotate(qp[:, None, :], grip[prp]) + tp[:, None, :]
         posed_n = Q.rotate(qn[:, None, :], grip[prn]) + tn[:, None, :]
@@ -166,6 +175,7 @@ def train(
         make_pairs(val_views, tcps, cfg.pairs, seed=10_000 + cfg.seed) if val_views and any(v.success.any() for v in val_views) else None
     )
     history: list[dict] = []
+    best: tuple[float, int, dict] | None = None  # (validation loss, epoch, weights)
     log_path = out / "log.csv"
     with open(log_path, "w", newline="") as f:
         csv.writer(f).writerow(["epoch", "train_loss", "train_gap", "val_loss", "val_gap", "pairs", "seconds"])
@@ -196,10 +206,15 @@ def train(
         with open(log_path, "a", newline="") as f:
             csv.writer(f).writerow([rec[k] for k in ("epoch", "train_loss", "train_gap", "val_loss", "val_gap", "pairs", "seconds")])
         bar.set_postfix(loss=f"{rec['train_loss']:.3f}", val=f"{rec['val_loss']:.3f}" if rec["val_loss"] == rec["val_loss"] else "-")
+        if cfg.keep_best and math.isfinite(rec["val_loss"]) and (best is None or rec["val_loss"] < best[0]):
+            best = (rec["val_loss"], epoch, {k: v.detach().clone() for k, v in model.state_dict().items()})
+    if best is not None:
+        model.load_state_dict(best[2])
     model.eval()
     extra = {
         "training": {
             "config": jsonable(cfg),
+            "kept_epoch": best[1] if best is not None else cfg.epochs,
             "history": history,
             "train_groups": len(train_views),
             "val_groups": len(val_views),

@@ -2,8 +2,8 @@
 registry of methods (:mod:`shapegrasp.planners.registry`).
 
 Methods: ``sgd-icp`` (thesis chapter 3), ``as-icp`` (chapter 4), ``hybrid`` and ``energy``
-(chapter 5), the baselines ``antipodal`` and ``random``, and ``sim-topdown`` (the harness's
-heuristic).
+(chapter 5), the baselines ``antipodal``, ``splitpso`` and ``random``, ``refined`` (another
+planner's grasps refined by shape matching), and ``sim-topdown`` (the harness's heuristic).
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def plan(
             metres (the table, if any, is then found automatically).
         gripper: a built-in name, a description file, or a :class:`~shapegrasp.grippers.Gripper`.
         method: a registered method (:func:`methods`): ``sgd-icp``, ``as-icp``, ``hybrid``,
-            ``energy``, ``antipodal``, ``random``, ``sim-topdown``.
+            ``energy``, ``antipodal``, ``splitpso``, ``random``, ``refined``, ``sim-topdown``.
         config: an instance of the method's config class, or a mapping of the fields to override.
         device: torch device (``cpu`` or ``cuda``).
         seed: seeds every random choice; seeded runs on the CPU are identical.

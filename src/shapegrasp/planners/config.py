@@ -30,6 +30,8 @@ __all__ = [
     "HybridConfig",
     "EnergyConfig",
     "TopDownConfig",
+    "SplitPSOConfig",
+    "RefinedConfig",
     "parse_config",
     "config_from_dict",
     "config_to_dict",
@@ -334,6 +336,77 @@ class EnergyConfig:
     clearance_margin: float = 0.0  # cloud clearance required at the grasp and along the approach, m
     occlusion_depth: float = 0.02  # single views: assume material this far behind each seen point along its camera ray, m (0: off)
     init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=100, top_down=6))
+
+
+@dataclass(frozen=True)
+class SplitPSOConfig:
+    """SplitPSO baseline (Kiatos et al. 2021; thesis Tables 3.2, 3.3, 4.3): palm pose and finger
+    joints optimised separately by particle swarms on the ICP planners' matching loss
+    (:mod:`shapegrasp.planners.splitpso`, docs/BASELINES.md)."""
+
+    swarm_size: int = 20  # particles per swarm; one swarm per initial pose (init.per_preshape swarms)
+    palm_iterations: int = 60  # stage 1: palm pose, fingers open
+    refine_iterations: int = 20  # stage 3: palm pose again, with the preshape chosen in stage 2
+    inertia: float = 0.7298  # PSO inertia weight (Clerc's constriction)
+    cognitive: float = 1.49618  # pull towards the particle's own best
+    social: float = 1.49618  # pull towards its swarm's best
+    init_translation: float = 0.02  # m: std of the particles' initial TCP offset about their swarm's pose
+    init_rotation_deg: float = 20.0  # degrees: std of their initial rotation offset
+    max_velocity_translation: float = 0.02  # m per iteration
+    max_velocity_rotation_deg: float = 15.0  # degrees per iteration
+    collision_penalty: float = 0.01  # m²: added to a colliding pose's loss (x (1 + depth / 1 cm)); 0.01 = a 10 cm rms match
+    w_com: float = 0.1  # as AS-ICP
+    w_ct: float = 1.0
+    com_radius: float | None = 0.04  # m: L_com saturates beyond this (as AS-ICP)
+    collision_points: int = 256  # points of C drawn afresh for each fitness evaluation
+    collision_margin: float = 0.0
+    standoff: float = 0.003  # m, as the ICP planners
+    max_inner_points: int = 128
+    max_grasps: int = 50  # ranked grasps returned (0: every collision-free particle)
+    clearance_margin: float = 0.0
+    occlusion_depth: float = 0.02  # single views: occlusion shadow, m (as the ICP planners)
+    occluded_weight: float = 1.0
+    occlusion_along: str = "ray"
+    ranking: RankingConfig = field(default_factory=RankingConfig)
+    init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=16, top_down=4, surface=4))
+
+    @property
+    def iterations(self) -> int:
+        return self.palm_iterations + self.refine_iterations
+
+    def validate(self) -> None:
+        _positive(self, "swarm_size", "palm_iterations", "init_translation", "max_velocity_translation", "max_velocity_rotation_deg")
+        _non_negative(self, "refine_iterations", "inertia", "cognitive", "social", "init_rotation_deg", "collision_penalty")
+        _non_negative(self, "w_com", "w_ct", "standoff", "max_inner_points", "max_grasps", "occlusion_depth")
+        if self.swarm_size < 2:
+            raise ConfigError("swarm_size must be at least 2")
+
+
+@dataclass(frozen=True)
+class RefinedConfig:
+    """Another planner's grasps refined by shape matching (the ``refined`` method; thesis Table 4.2
+    "AnyGrasp + Ours", and Table 5.1's "Hybrid metrics": a learned planner's grasps post-processed
+    by ICP). The source plans, its best ``seeds`` grasps start one particle each, and the refiner's
+    SGD-ICP iterations move them (:mod:`shapegrasp.planners.refine`: none comes back worse)."""
+
+    source: str = "antipodal"  # planner whose grasps seed the matching
+    seeds: int = 10  # its best this many grasps (Table 4.2: ten AnyGrasp grasps)
+    refiner: str = "as-icp"  # sgd-icp or as-icp (its sgd_iterations, ranking and options)
+    source_config: dict[str, Any] = field(default_factory=dict)  # options of the source (as for its own --config)
+    refiner_config: dict[str, Any] = field(default_factory=dict)  # options of the refiner
+
+    def validate(self) -> None:
+        from shapegrasp.planners.registry import REGISTRY
+
+        if self.source == "refined" or self.source not in REGISTRY:
+            raise ConfigError(f"refined.source must be a planner method other than refined, got {self.source!r}")
+        if self.refiner not in ("sgd-icp", "as-icp"):
+            raise ConfigError(f"refined.refiner must be sgd-icp or as-icp, got {self.refiner!r}")
+        if self.seeds < 1:
+            raise ConfigError(f"refined.seeds must be at least 1, got {self.seeds}")
+        # the effective options, defaults included, are what a run records
+        object.__setattr__(self, "source_config", config_to_dict(REGISTRY.get(self.source).config(dict(self.source_config))))
+        object.__setattr__(self, "refiner_config", config_to_dict(REGISTRY.get(self.refiner).config(dict(self.refiner_config))))
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,7 @@ def _model_stats(cfg, gripper, model, model_cfg) -> dict:
     return {
         "model": str(Path(cfg.model) if cfg.model else pretrained_path(gripper.name)),
         "model_variant": model.config.variant,
+        "model_gripper_cloud": model.config.gripper_cloud,
         "trained_on": model_cfg.get("training", {}).get("data", {}),
     }
 

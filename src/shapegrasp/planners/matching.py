@@ -294,6 +294,7 @@ def collide(
     active: Bool[Tensor, " J"] | None = None,
     margin: float = 0.0,
     R_all: Tensor | None = None,
+    with_grad: bool = True,
 ) -> CollisionResult:
     """Collision test of each particle's hand against ``points_obj`` with the preshape SDFs.
 
@@ -305,6 +306,7 @@ def collide(
     Args:
         active: particles worth testing (e.g. near the object); others count as free.
         margin: a point with SDF below ``margin`` (metres) counts as colliding.
+        with_grad: False leaves ``grad`` and ``loss`` at zero (the test and its depth only).
     """
     J = theta.shape[0]
     dev, dt = theta.device, theta.dtype
@@ -328,6 +330,8 @@ def collide(
     any_hit = hit.any(1)
     colliding[idx] = any_hit
     depth[idx] = torch.where(any_hit, vals.min(1).values.clamp(max=0.0), torch.zeros_like(vals[:, 0]))
+    if not with_grad:
+        return CollisionResult(colliding, grad, loss, depth)
     # nearest inner-surface point of each colliding object point
     p_grip = local[a_col, m_col]  # (K, 3)
     s_idx = nn.lookup(p_grip, pre[a_col]).long()

@@ -27,7 +27,7 @@ from shapegrasp.errors import ConfigError
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.geometry import transforms as tf
 
-__all__ = ["plan_refine", "REFINE_METHODS"]
+__all__ = ["plan_refine", "plan_refined", "REFINE_METHODS"]
 
 REFINE_METHODS = ("sgd-icp", "as-icp")
 
@@ -104,4 +104,36 @@ def plan_refine(method: str, planning_input, gripper, cfg, device: torch.device,
     for g in result.grasps:
         g.particle = int(seed_of[g.particle])
     result.particles = None  # one particle per seed: not a population to warm-start from
+    return result
+
+
+def plan_refined(planning_input, gripper, cfg, device: torch.device, seed: int):
+    """The ``refined`` method (:class:`~shapegrasp.planners.config.RefinedConfig`): plan with
+    ``cfg.source``, refine its best ``cfg.seeds`` grasps with ``cfg.refiner``. Timings add up both
+    stages (``source_*`` and the refiner's own); ``stats["source"]`` says what the source returned."""
+    from shapegrasp.planners.config import config_to_dict
+    from shapegrasp.planners.registry import REGISTRY
+    from shapegrasp.planners.result import PlanResult
+    from shapegrasp.planners.stats import PlanStats, StageTimer
+
+    src_spec, ref_spec = REGISTRY.get(cfg.source), REGISTRY.get(cfg.refiner)
+    src_cfg, ref_cfg = src_spec.config(dict(cfg.source_config)), ref_spec.config(dict(cfg.refiner_config))
+    source = src_spec.planner()(planning_input, gripper, src_cfg, device, seed)
+    seeds = source.grasps[: cfg.seeds]
+    if seeds:
+        result = plan_refine(cfg.refiner, planning_input, gripper, ref_cfg, device, seed, seeds)
+    else:  # nothing to refine: the source found no collision-free grasp
+        timer = StageTimer()
+        result = PlanResult.of_planner(cfg.refiner, gripper, [], timer, ref_cfg, PlanStats.of_input(planning_input), planning_input)
+    result.method = "refined"
+    result.timing = {**{f"source_{k}": v for k, v in source.timing.items() if k != "total"}, **result.timing}
+    result.timing["total"] = float(source.timing.get("total", 0.0)) + float(result.timing.get("total", 0.0))
+    result.config = {
+        "source": cfg.source,
+        "seeds": int(cfg.seeds),
+        "refiner": cfg.refiner,
+        "source_config": config_to_dict(src_cfg),
+        "refiner_config": config_to_dict(ref_cfg),
+    }
+    result.stats.extra["source"] = {"method": cfg.source, "returned": len(source.grasps), "seeds": len(seeds)}
     return result

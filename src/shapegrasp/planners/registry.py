@@ -96,6 +96,12 @@ REGISTRY.register(
 )
 REGISTRY.register("energy", C.EnergyConfig, "shapegrasp.planners.hybrid:plan_energy", "Stein updates on the learned energy alone")
 REGISTRY.register("antipodal", C.AntipodalConfig, "shapegrasp.planners.baselines:plan_antipodal", "GPD-style antipodal sampling baseline")
+REGISTRY.register(
+    "splitpso", C.SplitPSOConfig, "shapegrasp.planners.splitpso:plan_splitpso", "SplitPSO baseline: palm and joints by particle swarms"
+)
+REGISTRY.register(
+    "refined", C.RefinedConfig, "shapegrasp.planners.refine:plan_refined", "another planner's best grasps refined by shape matching"
+)
 REGISTRY.register("random", C.RandomConfig, "shapegrasp.planners.baselines:plan_random", "random collision-free poses: the floor")
 REGISTRY.register(
     "sim-topdown", C.TopDownConfig, "shapegrasp.planners.topdown:plan_topdown", "the harness's top-down heuristic (tests, benchmarks)"
