@@ -96,7 +96,7 @@ def experiments() -> dict[str, Experiment]:
         Experiment(
             "f4_4",
             "Figure 4.4: Gaussian-mixture against Fibonacci initial poses, success and time against their number, AS-ICP, Franka, partial views",
-            [_compare("f4_4", "franka", [f"as-icp@{k}{n}" for k in ("fib", "gmm") for n in (4, 10, 30)])],
+            [_compare("f4_4", "franka", [f"as-icp@{k}{n}" for k in ("fib", "gmm") for n in (4, 10, 30)], extra=["--yaws", "0"])],
             ["f4_4"],
         ),
         Experiment(
@@ -220,8 +220,8 @@ def experiments() -> dict[str, Experiment]:
         Experiment(
             "s5_5",
             "§5.5.1: seen (training) against unseen objects, hybrid and AS-ICP, Franka, partial views",
-            [_compare("s5_5_seen", "franka", ["hybrid", "as-icp"], objects=SEEN), _compare("s5_5_unseen", "franka", ["hybrid", "as-icp"])],
-            ["s5_5_seen", "s5_5_unseen"],
+            [_compare("s5_5_seen", "franka", ["hybrid", "as-icp"], objects=SEEN)],
+            ["s5_5_seen", "t5_1"],  # unseen: the household-test runs of Table 5.1
         ),
         Experiment(
             "s5_5_2",

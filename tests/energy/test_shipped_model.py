@@ -29,7 +29,7 @@ def test_shipped_model_ranks_held_out_household_grasps():
     assert rep["auc"] > 0.85  # measured 0.90; the box-compound model it replaced 0.755, a random one about 0.5
 
 
-@pytest.mark.parametrize(("gripper", "measured"), [("kg3", 0.844)])
+@pytest.mark.parametrize(("gripper", "measured"), [("kg3", 0.844), ("barrett", 0.825)])
 def test_shipped_models_of_the_other_hands_rank_held_out_household_grasps(gripper, measured):
     """Models trained on the harness's outcomes for that hand (8 064 labelled household-train
     grasps, docs/ENERGY.md), judged on grasps the harness labelled for it on household-val views."""
@@ -42,7 +42,7 @@ def test_shipped_models_of_the_other_hands_rank_held_out_household_grasps(grippe
     assert len({v.object.rsplit("_", 1)[0] for v in views}) == len(views)  # one view per category
     rep = ranking_report(model, views, load_gripper(gripper))
     assert rep["auc_views"] == len(views)
-    assert rep["auc"] > measured - 0.05  # an untrained model of the same architecture: 0.39
+    assert rep["auc"] > measured - 0.05  # untrained models of the same architecture: 0.39 (kg3), 0.45 (barrett)
 
 
 def test_train_cli_on_labelled_household_grasps(tmp_path, capsys):

@@ -31,7 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--crop", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"), help="keep points in this box (m)")
     p.add_argument("--voxel", type=float, default=0.005, help="voxel size for the object cloud, m (default 0.005, Table 4.1)")
     p.add_argument("--viewpoint", nargs=3, type=float, metavar=("X", "Y", "Z"), help="sensor position in the cloud frame")
-    p.add_argument("--method", default="as-icp", help="sgd-icp, as-icp, hybrid, energy, antipodal or random (default as-icp)")
+    p.add_argument(
+        "--method", default="as-icp", help="sgd-icp, as-icp, hybrid, energy, antipodal, splitpso, random or refined (default as-icp)"
+    )
     p.add_argument("--config", help="YAML file overriding planner options")
     p.add_argument(
         "--init",
