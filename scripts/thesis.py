@@ -186,9 +186,15 @@ def experiments() -> dict[str, Experiment]:
         ),
         Experiment(
             "t5_1",
-            "Table 5.1 and Figure 5.9: energy only, hybrid metrics, the hybrid, AS-ICP and the GPD-style baseline, Franka, partial views",
-            [_compare("t5_1", "franka", ["energy", "refined@hybrid_metrics", "hybrid", "as-icp", "sgd-icp", "antipodal"])],
+            "Table 5.1 and Figure 5.9: the hybrid, AS-ICP, SGD-ICP and the GPD-style baseline, Franka, partial views",
+            [_compare("t5_1", "franka", ["hybrid", "as-icp", "sgd-icp", "antipodal"])],
             ["t5_1"],
+        ),
+        Experiment(
+            "t5_1_ladder",
+            "Table 5.1, the slow rows: energy only and hybrid metrics, on the yaw-0 views of Table 5.1 (the same views)",
+            [_compare("t5_1_ladder", "franka", ["energy", "refined@hybrid_metrics"], extra=["--yaws", "0"])],
+            ["t5_1_ladder"],
         ),
         Experiment(
             "f5_9",
@@ -340,6 +346,22 @@ def _all_ranks(summary_dir: Path) -> float | None:
     return float(np.mean(ok)) if ok else None
 
 
+def per_object_stats(trials_path: Path) -> dict[str, float]:
+    """Table 5.1's group statistics with the object as the group (all its views pooled): with one
+    trial per view, a view-level group is a single 0 or 1."""
+    by: dict[str, list[bool]] = {}
+    for line in trials_path.read_text().splitlines():
+        r = json.loads(line)
+        by.setdefault(r["object"], []).append(bool(r["success"]))
+    rates = np.array([np.mean(v) for v in by.values()])
+    return {
+        "objects": len(rates),
+        "mean": float(rates.mean()),
+        "std": float(rates.std()),
+        **{f">={t}": float((rates >= t).mean()) for t in (0.1, 0.5, 0.9)},
+    }
+
+
 def report(name: str) -> str:
     e = experiments()[name]
     if name == "f5_3":
@@ -357,8 +379,8 @@ def report(name: str) -> str:
         for method, s in _summaries(d).items():
             div = (comparison["results"].get(method) or {}).get("diversity", {}).get("attempted", {})
             div_text = (
-                f"diversity of the attempted grasps ({div['groups']} groups): "
-                + ", ".join(f"{k} {v:.4f}" for k, v in div.items() if k != "groups" and isinstance(v, float))
+                f"diversity of the attempted grasps ({div['groups']} groups): translation mean {div['translation_m']['mean'] * 100:.2f} cm, "
+                f"median {div['translation_m']['median'] * 100:.2f} cm; rotation mean {div['rotation']['mean']:.3f}, median {div['rotation']['median']:.3f}"
                 if div.get("groups")
                 else ""
             )
@@ -373,6 +395,11 @@ def report(name: str) -> str:
                     extra.append(f"all executed ranks: {allr:.3f}")
             if div_text:
                 extra.append(div_text)
+            po = per_object_stats(d / method / "trials.jsonl")
+            extra.append(
+                f"per object ({po['objects']}): mean {po['mean']:.3f}, std {po['std']:.3f}, "
+                f"≥0.1 {po['>=0.1']:.3f}, ≥0.5 {po['>=0.5']:.3f}, ≥0.9 {po['>=0.9']:.3f}"
+            )
             fails = {k: v for k, v in (s.get("failures") or {}).items() if k != "success" and v}
             if fails:
                 extra.append(", ".join(f"{k} {v}" for k, v in sorted(fails.items(), key=lambda kv: -kv[1])[:3]))

@@ -165,10 +165,12 @@ def test_a_three_finger_hand_is_treated_as_a_parallel_gripper(box_input):
     assert_collision_free(g, box_input, res.grasps[:3])
 
 
-@pytest.mark.parametrize("method", ["antipodal", "random"])
+@pytest.mark.parametrize("method", ["antipodal", "random", "splitpso"])
 def test_seeded_runs_are_identical_and_other_seeds_differ(box_input, franka, method):
+    config = {"palm_iterations": 10, "refine_iterations": 5} if method == "splitpso" else None
+
     def run(seed):
-        d = plan(box_input, franka, method=method, seed=seed).to_dict()
+        d = plan(box_input, franka, method=method, seed=seed, config=config).to_dict()
         d.pop("timing")
         d["stats"].pop("stage_seconds", None)
         return d
@@ -246,16 +248,7 @@ def test_splitpso_finds_the_two_opposite_faces_of_a_box(box, franka):
     assert np.all(np.diff(st["loss_history"][:60]) <= 1e-12)
 
 
-def test_splitpso_is_seeded_and_runs_for_a_three_finger_hand(box_input):
-    def run(seed, gripper="franka"):
-        d = plan(box_input, gripper, method="splitpso", seed=seed, config={"palm_iterations": 10, "refine_iterations": 5}).to_dict()
-        d.pop("timing")
-        d["stats"].pop("stage_seconds", None)
-        return d
-
-    a, b, c = run(3), run(3), run(4)
-    assert a == b
-    assert [g["pose"] for g in a["grasps"]] != [g["pose"] for g in c["grasps"]]
+def test_splitpso_runs_for_a_three_finger_hand_and_checks_its_options(box_input):
     g = load_gripper("kg3")
     res = plan(box_input, g, method="splitpso", seed=0, config={"palm_iterations": 20, "refine_iterations": 5})
     assert len(res.grasps) >= 3
