@@ -300,6 +300,37 @@ def tile_energy_maps(out: Path) -> Path | None:
             ax.set_title(f"{SCHEMES[c]}, {'with' if r == 0 else 'without'} the gripper cloud", fontsize=10)
     fig.tight_layout()
     dst = out / "energy_maps.png"
+    fig.savefig(dst, dpi=64)
+    plt.close(fig)
+    return dst
+
+
+def plot_initialisations(out: Path) -> Path | None:
+    """Figure 4.4: success and planning time against the number of initial poses per preshape,
+    Gaussian mixture against Fibonacci."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = {}
+    for kind in ("fib", "gmm"):
+        for n in (4, 10, 30):
+            p = out / f"as-icp@{kind}{n}" / "summary.json"
+            if not p.exists():
+                return None
+            sm = json.loads(p.read_text())
+            rows.setdefault(kind, []).append((n, sm["success_rate"], sm["planning_time_s"]["median"]))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.6))
+    for kind, label in (("gmm", "Gaussian mixture"), ("fib", "Fibonacci")):
+        n, rate, t = zip(*rows[kind])
+        a.plot(n, [100 * r for r in rate], "o-", label=label)
+        b.plot(n, t, "o-", label=label)
+    a.set(xlabel="initial poses per preshape", ylabel="top-1 success (%)", title="success")
+    b.set(xlabel="initial poses per preshape", ylabel="plan time, median (s)", title="time (1 thread)")
+    a.legend()
+    fig.tight_layout()
+    dst = out / "initialisations.png"
     fig.savefig(dst, dpi=110)
     plt.close(fig)
     return dst
@@ -364,6 +395,8 @@ def per_object_stats(trials_path: Path) -> dict[str, float]:
 
 def report(name: str) -> str:
     e = experiments()[name]
+    if name == "f4_4":
+        plot_initialisations(ROOT / "f4_4")
     if name == "f5_3":
         dst = tile_energy_maps(ROOT / "f5_3")
         return f"### {e.title}\n\n" + (f"![energy maps]({dst})" if dst else "(not run yet)")
