@@ -127,6 +127,33 @@ def experiments() -> dict[str, Experiment]:
             ["f4_7"],
         ),
         Experiment(
+            "f5_6",
+            "Figure 5.6: diversity of every method's grasps over repeated plans (Figure 4.7's views, three more methods)",
+            [
+                [
+                    "compare",
+                    "--gripper",
+                    "franka",
+                    "--objects",
+                    EVERY_FOURTH_TEST,
+                    "--methods",
+                    "sgd-icp,as-icp,hybrid,energy,antipodal",
+                    "--view",
+                    "partial",
+                    "--trials",
+                    "5",
+                    "--yaws",
+                    "0",
+                    "--elevations",
+                    "45",
+                    "--no-rescale",
+                    "--out",
+                    str(ROOT / "f4_7"),
+                ]
+            ],  # fmt: skip
+            ["f4_7"],
+        ),
+        Experiment(
             "f5_2",
             "Figure 5.2: kernel bandwidth of the Stein updates (hybrid), household-val, partial views",
             [
