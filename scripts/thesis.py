@@ -46,6 +46,7 @@ CONFIGS: dict[str, str] = {
     **{f"gmm{n}": f"init:\n  method: gmm\n  per_preshape: {n}\n  top_down: 0\n  surface: 0\n" for n in (4, 10, 30)},
     **{f"bt{v}": f"bandwidth_translation: {v}\n" for v in ("0.0001", "0.001", "0.01")},
     **{f"br{v}": f"bandwidth_rotation: {v}\n" for v in ("0.05", "0.5")},
+    **{f"w{w}": f"model: {ROOT / f'w{w}'}\n" for w in (256, 512)},
 }
 
 
@@ -222,6 +223,34 @@ def experiments() -> dict[str, Experiment]:
             "Table 5.1, the slow rows: energy only and hybrid metrics, on the yaw-0 views of Table 5.1 (the same views)",
             [_compare("t5_1_ladder", "franka", ["energy", "refined@hybrid_metrics"], extra=["--yaws", "0"])],
             ["t5_1_ladder"],
+        ),
+        Experiment(
+            "t5_1_width",
+            "Table 5.1, Ours 256 against Ours 512: the encoder width at a small data scale (Figure 5.3's data), household-val",
+            [
+                *[
+                    [
+                        "train",
+                        "--data",
+                        str(ROOT / "f5_3" / "data.h5"),
+                        "--out",
+                        str(ROOT / f"w{w}"),
+                        "--scheme",
+                        "group",
+                        "--epochs",
+                        "8",
+                        "--threads",
+                        "1",
+                        "--encoder-width",
+                        str(w),
+                        "--eval-data",
+                        "tests/energy/data/household_val_sample.h5",
+                    ]
+                    for w in (256, 512)
+                ],
+                _compare("f5_2", "franka", ["hybrid@w256", "hybrid@w512"], objects=VAL),
+            ],  # fmt: skip
+            ["f5_2"],
         ),
         Experiment(
             "f5_9",
