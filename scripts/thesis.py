@@ -59,13 +59,26 @@ class Experiment:
 
 
 def _compare(
-    out: str, gripper: str, methods: list[str], objects: str = TEST, view: str = "partial", extra: list[str] | None = None
+    out: str,
+    gripper: str,
+    methods: list[str],
+    objects: str = TEST,
+    view: str = "partial",
+    extra: list[str] | None = None,
+    protocol: list[str] = PROTOCOL,
 ) -> list[str]:
-    cmd = ["compare", "--gripper", gripper, "--objects", objects, "--methods", ",".join(methods), "--view", view, *PROTOCOL]
+    cmd = ["compare", "--gripper", gripper, "--objects", objects, "--methods", ",".join(methods), "--view", view, *protocol]
     for m in methods:
         if "@" in m:
             cmd += ["--planner-config", f"{m}={ROOT / 'configs' / (m.split('@', 1)[1] + '.yaml')}"]
     return cmd + list(extra or []) + ["--out", str(ROOT / out)]
+
+
+def _repeated_plans(methods: list[str]) -> list[str]:
+    """Five plans of each of 16 household-test objects (one per category) from one view: the
+    diversity runs (Figures 4.7 and 5.6 share them)."""
+    protocol = ["--trials", "5", "--yaws", "0", "--elevations", "45", "--no-rescale"]
+    return _compare("f4_7", "franka", methods, objects=EVERY_FOURTH_TEST, protocol=protocol)
 
 
 def experiments() -> dict[str, Experiment]:
@@ -103,55 +116,13 @@ def experiments() -> dict[str, Experiment]:
         Experiment(
             "f4_7",
             "Figure 4.7: diversity of the best grasps over repeated plans, SGD-ICP against AS-ICP, Franka, partial views",
-            [
-                [
-                    "compare",
-                    "--gripper",
-                    "franka",
-                    "--objects",
-                    EVERY_FOURTH_TEST,
-                    "--methods",
-                    "sgd-icp,as-icp",
-                    "--view",
-                    "partial",
-                    "--trials",
-                    "5",
-                    "--yaws",
-                    "0",
-                    "--elevations",
-                    "45",
-                    "--no-rescale",
-                    "--out",
-                    str(ROOT / "f4_7"),
-                ]
-            ],  # fmt: skip
+            [_repeated_plans(["sgd-icp", "as-icp"])],
             ["f4_7"],
         ),
         Experiment(
             "f5_6",
             "Figure 5.6: diversity of every method's grasps over repeated plans (Figure 4.7's views, three more methods)",
-            [
-                [
-                    "compare",
-                    "--gripper",
-                    "franka",
-                    "--objects",
-                    EVERY_FOURTH_TEST,
-                    "--methods",
-                    "sgd-icp,as-icp,hybrid,energy,antipodal",
-                    "--view",
-                    "partial",
-                    "--trials",
-                    "5",
-                    "--yaws",
-                    "0",
-                    "--elevations",
-                    "45",
-                    "--no-rescale",
-                    "--out",
-                    str(ROOT / "f4_7"),
-                ]
-            ],  # fmt: skip
+            [_repeated_plans(["sgd-icp", "as-icp", "hybrid", "energy", "antipodal"])],
             ["f4_7"],
         ),
         Experiment(
@@ -256,27 +227,13 @@ def experiments() -> dict[str, Experiment]:
             "f5_9",
             "Figure 5.9 under the thesis's protocol: 4 yaws x 2 camera elevations (20 and 50 degrees) per object",
             [
-                [
-                    "compare",
-                    "--gripper",
+                _compare(
+                    "f5_9",
                     "franka",
-                    "--objects",
-                    TEST,
-                    "--methods",
-                    "hybrid,as-icp,antipodal",
-                    "--view",
-                    "partial",
-                    "--trials",
-                    "1",
-                    "--yaws",
-                    "0,90,180,270",
-                    "--elevations",
-                    "20,50",
-                    "--no-rescale",
-                    "--out",
-                    str(ROOT / "f5_9"),
-                ]
-            ],  # fmt: skip
+                    ["hybrid", "as-icp", "antipodal"],
+                    protocol=["--trials", "1", "--yaws", "0,90,180,270", "--elevations", "20,50", "--no-rescale"],
+                )
+            ],
             ["f5_9"],
         ),
         Experiment(

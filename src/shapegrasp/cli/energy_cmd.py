@@ -181,8 +181,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     for path in args.eval_data or []:
         eval_views += load_views(path)[0]
     model, history = train(views, gripper, cfg, args.out, device=resolve_device(args.device), data_summary=summary)
-    finite = [h for h in history if h["val_loss"] == h["val_loss"]]
-    kept = min(finite, key=lambda h: h["val_loss"]) if cfg.keep_best and finite else history[-1]
+    kept_epoch = json.loads((Path(args.out) / "config.json").read_text())["training"]["kept_epoch"]
+    kept = history[kept_epoch - 1]
     print(
         f"trained {args.variant} model{'' if model_cfg.gripper_cloud else ' without the gripper cloud'} on {len(views)} views ({n_pos} of {n_grasps} grasps successful), scheme {args.scheme}: "
         f"kept epoch {kept['epoch']} of {len(history)}: train loss {kept['train_loss']:.3f}, validation loss {kept['val_loss']:.3f}, energy gap {kept['val_gap']:.3f}"
