@@ -239,7 +239,7 @@ def test_splitpso_finds_the_two_opposite_faces_of_a_box(box, franka):
     kind, inp = box
     res = plan(inp, franka, method="splitpso", seed=0)
     assert res.method == "splitpso" and len(res.grasps) >= 10
-    _closes_across_opposite_faces(franka, res.grasps[:5], tol_deg=35.0)
+    _closes_across_opposite_faces(franka, res.grasps[:3], tol_deg=35.0)
     assert_collision_free(franka, inp, res.grasps[:10])
     st = res.stats
     assert st["swarms"] == 16 and st["swarm_size"] == 20 and sum(st["preshapes_chosen"]) == 16

@@ -163,7 +163,7 @@ def plan_splitpso(planning_input, gripper, cfg: SplitPSOConfig, device: torch.de
     palm = Swarm(pb, cfg, anchors, open_pre, 1.0)
     palm.run(cfg.palm_iterations, hist)
     best = palm.swarm_best()
-    theta1 = palm.poses()[best]  # (n, 7) each swarm's best, preshape 0
+    theta1 = palm.poses(palm.best_x)[best]  # (n, 7) each swarm's best, preshape 0
     # 2. joints: every preshape at each swarm's best flange pose, the best kept
     cand_pre = torch.arange(P, device=pb.device).repeat(n)  # (n * P,) swarm-major
     cand = _move_tcp(theta1.repeat_interleave(P, dim=0), pb.tcp, open_pre.repeat_interleave(P), cand_pre)
