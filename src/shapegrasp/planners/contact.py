@@ -162,38 +162,53 @@ def grasp_contacts(
     hi_all = torch.stack([hand.x_hi, hand.y_plus, hand.z_tip], -1)
     for s in range(0, J, chunk):
         th, pre = theta[s : s + chunk], preshape[s : s + chunk]
+        c = len(th)
         R = Q.to_rotmat(th[:, 3:])  # (c, 3, 3)
         local = shared_points_local(P, R, -(th[:, None, :3] @ R).squeeze(1))  # (c, K, 3) TCP frame
         lo, hi = lo_all[pre][:, None], hi_all[pre][:, None]
         inr = ((local >= lo) & (local <= hi)).all(-1)  # (c, K)
-        out["rs"][s : s + chunk] = (inr & seen).sum(1).to(dt)
-        zmin = torch.where(inr, local[..., 2], torch.full_like(local[..., 2], math.inf)).amin(1)
+        # Everything below looks only at the points between the fingers, a few hundred of the
+        # K: pack them into (c, W) rows (W the fullest region) padded with masked-out slots, so
+        # the per-side analysis runs over W columns instead of K. Every reduction is over the
+        # same set of values as on the full rows, so the results are identical.
+        a_r, k_r = inr.nonzero(as_tuple=True)  # row-major
+        count = inr.sum(1)
+        W = max(int(count.max()) if c else 0, 1)
+        slot = torch.arange(len(a_r), device=dev) - (torch.cumsum(count, 0) - count)[a_r]
+        reg = torch.zeros(c, W, dtype=torch.bool, device=dev)
+        reg[a_r, slot] = True
+        pts = torch.zeros(c, W, 3, dtype=dt, device=dev)
+        pts[a_r, slot] = local[a_r, k_r]
+        seen_r = torch.zeros(c, W, dtype=torch.bool, device=dev)
+        seen_r[a_r, slot] = seen[k_r]
+        cos_r = torch.zeros(c, W, dtype=dt, device=dev)
+        cos_r[a_r, slot] = (Nrm @ R[:, :, 1].T).T[a_r, k_r]  # normal · closing axis
+        out["rs"][s : s + chunk] = (reg & seen_r).sum(1).to(dt)
+        zmin = torch.where(reg, pts[..., 2], torch.full_like(pts[..., 2], math.inf)).amin(1)
         out["en"][s : s + chunk] = torch.where(torch.isfinite(zmin), hi[:, 0, 2] - zmin, torch.zeros_like(zmin))
         c_loc = ((com - th[:, :3])[:, None] @ R).squeeze(1)  # (c, 3) CoM in the TCP frame
         mid = 0.5 * (lo + hi).squeeze(1)
         out["lv"][s : s + chunk] = torch.stack([c_loc[:, 0] - mid[:, 0], c_loc[:, 2] - mid[:, 2]], -1).norm(dim=-1)
         out["td"][s : s + chunk] = -R[:, 2, 2]
-        out["rsh"][s : s + chunk] = (inr & ~seen).sum(1).to(dt)
-        y = local[..., 1]
-        cos_y = Nrm @ R[:, :, 1].T  # (K, c): normal · closing axis
-        cos_y = cos_y.T
-        ss = torch.zeros(len(th), dtype=dt, device=dev)
-        ts = torch.zeros(len(th), dtype=dt, device=dev)
+        out["rsh"][s : s + chunk] = (reg & ~seen_r).sum(1).to(dt)
+        y = pts[..., 1]
+        ss = torch.zeros(c, dtype=dt, device=dev)
+        ts = torch.zeros(c, dtype=dt, device=dev)
         ext, side_align = [], []
         for side in (1.0, -1.0):
             ys = side * y
-            top = torch.where(inr, ys, torch.full_like(ys, -math.inf)).amax(1, keepdim=True)  # (c, 1)
+            top = torch.where(reg, ys, torch.full_like(ys, -math.inf)).amax(1, keepdim=True)  # (c, 1)
             has = torch.isfinite(top.squeeze(1))
-            patch = inr & (ys >= top - band)
-            seen_patch = patch & seen
+            patch = reg & (ys >= top - band)
+            seen_patch = patch & seen_r
             first_seen = seen_patch.sum(1) * 2 >= patch.sum(1).clamp_min(1)  # the patch is mostly observed
             ss += (has & first_seen).to(dt)
             ts += has.to(dt)
             # Normals of a single view face the sensor, so their sign says which side of a surface
             # was seen; without a view (a full cloud) it is a guess (away from the centroid, wrong
             # on the inside of every cup and bowl), and only |cos| is meaningful.
-            c_side = side * cos_y if single_view else cos_y.abs()
-            a = torch.where(seen_patch, c_side, torch.full_like(cos_y, math.nan)).nanmedian(1).values
+            c_side = side * cos_r if single_view else cos_r.abs()
+            a = torch.where(seen_patch, c_side, torch.full_like(cos_r, math.nan)).nanmedian(1).values
             a = torch.where(seen_patch.any(1), a, torch.full_like(a, math.nan))
             if single_view:
                 # normals face the sensor: a finger whose observed contact faces away from it

@@ -152,6 +152,45 @@ class StackedField:
         offset = (preshape * self.cells).to(points_grip.dtype)
         return torch.take(self.values, self.indexer(points_grip.dtype)(points_grip, offset))
 
+    def lookup_frames(
+        self, points: Float[Tensor, "M 3"], R: Float[Tensor, "A 3 3"], offset: Float[Tensor, "A 3"], preshape: Int[Tensor, " A"]
+    ) -> tuple[Float[Tensor, "A M"], Float[Tensor, "A M 3"]]:
+        """Nearest-cell values of points shared by ``A`` frames, the point ``p`` seen from frame
+        ``a`` being ``p @ R[a] + offset[a]`` (the scene cloud in each hand's gripper frame).
+
+        One matrix product ``(M, 3) @ (3, 3A)`` with the grid's scale and origin folded into it
+        gives every point's cell coordinates in every frame; rounding, clamping and the flat
+        index then run over that dense ``(M, 3A)`` block, never over an ``(A, M, 3)`` layout
+        whose 3-wide rows defeat the CPU's vector loops. Returns the values ``(A, M)`` and the
+        unrounded cell coordinates ``(A, M, 3)`` (:meth:`cell_to_frame` turns picked ones back
+        into points), both views of ``(M, A)``-ordered memory.
+        """
+        A, M = R.shape[0], points.shape[0]
+        idx = self.indexer(points.dtype)
+        bias = torch.addcmul(idx.offset, offset, idx.scale).reshape(1, 3 * A)  # (offset − origin) / voxel
+        u = torch.addmm(bias, points, (R * idx.scale).permute(1, 0, 2).reshape(3, 3 * A))  # (M, 3A)
+        cell = u.round().clamp_(idx.zero.repeat(A), idx.upper.repeat(A))
+        flat = (cell.view(M * A, 3) @ idx.strides).view(M, A) + (preshape * self.cells).to(points.dtype)
+        vals = torch.take(self.values, flat.long())
+        return vals.T, u.view(M, A, 3).permute(1, 0, 2)
+
+    def border_min(self) -> float:
+        """Smallest value on the faces of any of the stacked grids: what a point outside the grid
+        reads (it is clamped to the border), so a test ``value < m`` with ``m`` at most this
+        never fires outside the grid."""
+        cache = self.__dict__.setdefault("_border_min", {})
+        if "v" not in cache:
+            nx, ny, nz = self.spec.shape
+            v = self.values.view(-1, nz, ny, nx)
+            faces = [v[:, 0], v[:, -1], v[:, :, 0], v[:, :, -1], v[:, :, :, 0], v[:, :, :, -1]]
+            cache["v"] = float(min(f.min() for f in faces))
+        return cache["v"]
+
+    def cell_to_frame(self, u: Float[Tensor, "... 3"]) -> Float[Tensor, "... 3"]:
+        """Points in the grid's frame from cell coordinates (:meth:`lookup_frames`)."""
+        idx = self.indexer(u.dtype)
+        return (u - idx.offset) / idx.scale
+
     def trilinear(self, points_grip: Float[Tensor, "M 3"], preshape: Int[Tensor, " M"]) -> Float[Tensor, " M"]:
         """Trilinear value (distance fields), plus the distance to the grid box outside it."""
         dt, dev = points_grip.dtype, points_grip.device
@@ -188,11 +227,12 @@ def transform(theta: Float[Tensor, "J 7"], points: Float[Tensor, "J N 3"], R: Te
 def shared_points_local(points: Float[Tensor, "M 3"], R: Float[Tensor, "A 3 3"], offset: Float[Tensor, "A 3"]) -> Float[Tensor, "A M 3"]:
     """``offset[a] + points @ R[a]`` for every ``a``: points shared by all particles (the scene
     cloud seen from each hand), as one matrix product ``(M, 3) @ (3, 3A)`` — a batch of ``A``
-    products with a 3 × 3 matrix is several times slower on the CPU. The result is a strided view
+    products with a 3 × 3 matrix is several times slower on the CPU, and so is adding a
+    per-particle offset to an ``(A, M, 3)`` layout afterwards. The result is a strided view
     ``(A, M, 3)`` (memory order ``(M, A, 3)``)."""
     A = R.shape[0]
-    out = (points @ R.permute(1, 0, 2).reshape(3, 3 * A)).view(points.shape[0], A, 3).permute(1, 0, 2)
-    return out + offset[:, None, :]
+    out = torch.addmm(offset.reshape(1, 3 * A), points, R.permute(1, 0, 2).reshape(3, 3 * A))
+    return out.view(points.shape[0], A, 3).permute(1, 0, 2)
 
 
 def quat_grad_from_moment(q: Float[Tensor, "J 4"], M: Float[Tensor, "J 3 3"]) -> Float[Tensor, "J 4"]:
@@ -321,8 +361,7 @@ def collide(
     R = Q.to_rotmat(th[:, 3:]) if R_all is None else R_all[idx]  # (A, 3, 3)
     pre = preshape[idx]
     # object points in the TCP frame, then the gripper frame: p_grip = Rᵀ (p − t) + tcp
-    local = shared_points_local(points_obj, R, tcp[pre] - (th[:, None, :3] @ R).squeeze(1))
-    vals = sdf.lookup(local, pre[:, None])  # (A, M)
+    vals, cells = sdf.lookup_frames(points_obj, R, tcp[pre] - (th[:, None, :3] @ R).squeeze(1), pre)  # (A, M)
     hit = vals < margin
     a_col, m_col = hit.nonzero(as_tuple=True)
     if a_col.numel() == 0:
@@ -332,18 +371,25 @@ def collide(
     depth[idx] = torch.where(any_hit, vals.min(1).values.clamp(max=0.0), torch.zeros_like(vals[:, 0]))
     if not with_grad:
         return CollisionResult(colliding, grad, loss, depth)
-    # nearest inner-surface point of each colliding object point
-    p_grip = local[a_col, m_col]  # (K, 3)
-    s_idx = nn.lookup(p_grip, pre[a_col]).long()
-    s_local = S[pre[a_col], s_idx] - tcp[pre[a_col]]  # (K, 3) in the TCP frame
-    th_k = th[a_col]
-    s_world = (R[a_col] @ s_local.unsqueeze(-1)).squeeze(-1) + th_k[:, :3]
-    e = s_world - torch.index_select(points_obj, 0, m_col)  # pairs (s', r_col)
+    # nearest inner-surface point of each colliding object point, both in the gripper frame: the
+    # residual e = R (s − tcp) + t − r is R (s − p_grip), so the pairs are summed in the hand's
+    # frame and each particle's sums are rotated once, instead of rotating every pair
+    pre_k = pre[a_col]
+    p_grip = sdf.cell_to_frame(cells[a_col, m_col])  # (K, 3)
+    s_idx = nn.lookup(p_grip, pre_k).long()
+    Ns = S.shape[1]
+    s_grip = torch.index_select(S.reshape(-1, 3), 0, pre_k * Ns + s_idx)  # (K, 3)
+    e_l = s_grip - p_grip  # Rᵀ e
+    s_local = s_grip - torch.index_select(tcp, 0, pre_k)  # (K, 3) in the TCP frame
     n_col = hit.sum(1).clamp_min(1).to(dt)  # (A,)
-    w = 1.0 / n_col[a_col]
-    g_t = torch.zeros(len(idx), 3, dtype=dt, device=dev).index_add_(0, a_col, w[:, None] * e)
-    M = torch.zeros(len(idx), 3, 3, dtype=dt, device=dev).index_add_(0, a_col, w[:, None, None] * e[:, :, None] * s_local[:, None, :])
-    l = torch.zeros(len(idx), dtype=dt, device=dev).index_add_(0, a_col, w * (e * e).sum(-1))
+    w = 1.0 / torch.index_select(n_col, 0, a_col)
+    we = w[:, None] * e_l
+    A = len(idx)
+    g_l = torch.zeros(A, 3, dtype=dt, device=dev).index_add_(0, a_col, we)
+    M_l = torch.zeros(A, 9, dtype=dt, device=dev).index_add_(0, a_col, (we[:, :, None] * s_local[:, None, :]).reshape(-1, 9))
+    l = torch.zeros(A, dtype=dt, device=dev).index_add_(0, a_col, (we * e_l).sum(-1))
+    g_t = (R @ g_l[:, :, None]).squeeze(-1)  # Σ w e
+    M = R @ M_l.view(A, 3, 3)  # Σ w e s_localᵀ
     grad[idx] = torch.cat([g_t, quat_grad_from_moment(th[:, 3:], M)], dim=-1)
     loss[idx] = l
     return CollisionResult(colliding, grad, loss, depth)

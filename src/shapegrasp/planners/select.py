@@ -17,7 +17,7 @@ from torch import Tensor
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.geometry import transforms as tf
 from shapegrasp.planners.icp import hand_min_z
-from shapegrasp.planners.matching import shared_points_local, transform
+from shapegrasp.planners.matching import transform
 from shapegrasp.planners.problem import Problem
 from shapegrasp.planners.result import PREGRASP_DISTANCE, Grasp
 
@@ -46,13 +46,14 @@ def clearance(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int = 64) -> 
         th = theta[s : s + chunk]
         pre = preshape[s : s + chunk]
         R = Q.to_rotmat(th[:, 3:])
-        local = shared_points_local(C, R, pb.tcp[pre] - (th[:, None, :3] @ R).squeeze(1))
-        vals = pb.sdf.lookup(local, pre[:, None])  # (c, M) nearest cell: within a cell diagonal
+        vals, cells = pb.sdf.lookup_frames(
+            C, R, pb.tcp[pre] - (th[:, None, :3] @ R).squeeze(1), pre
+        )  # (c, M) nearest cell: within a cell diagonal
         near = vals < 2.0 * pb.sdf.spec.voxel
         a, m = near.nonzero(as_tuple=True)
         if a.numel():
             vals = vals.clone()
-            vals[a, m] = pb.sdf.trilinear(local[a, m], pre[a])
+            vals[a, m] = pb.sdf.trilinear(pb.sdf.cell_to_frame(cells[a, m]), pre[a])
         out[s : s + chunk] = vals.min(dim=1).values
     return out
 
@@ -93,17 +94,76 @@ def grasp_free(pb: Problem, theta: Tensor, preshape: Tensor, pregrasp: bool = Tr
         c = torch.minimum(c, z)
         ok = ok & (z >= 0)
     if pregrasp:
-        approach = Q.to_rotmat(theta[:, 3:])[:, :, 2]  # (J, 3)
-        for d in torch.linspace(PREGRASP_DISTANCE / (APPROACH_SAMPLES - 1), PREGRASP_DISTANCE, APPROACH_SAMPLES - 1).tolist():
-            live = ok.nonzero().squeeze(-1)  # only poses still free need the next sample
-            if live.numel() == 0:
-                break
-            th_d = torch.cat([theta[live, :3] - d * approach[live], theta[live, 3:]], dim=-1)
-            good = clearance(pb, th_d, preshape[live]) >= margin
-            if pb.has_table:
-                good = good & (hand_min_z(pb, th_d, preshape[live]) >= 0)
-            ok[live] = good
+        distances = torch.linspace(PREGRASP_DISTANCE / (APPROACH_SAMPLES - 1), PREGRASP_DISTANCE, APPROACH_SAMPLES - 1).tolist()
+        live = ok.nonzero().squeeze(-1)  # only poses free at the grasp need the approach
+        if live.numel():
+            ok[live] = approach_free(pb, theta[live], preshape[live], distances, margin)
     return c, ok
+
+
+def approach_free(pb: Problem, theta: Tensor, preshape: Tensor, distances: list[float], margin: float = 0.0, chunk: int = 64) -> Tensor:
+    """Whether each TCP-frame pose, moved back by every one of ``distances`` along its approach
+    axis (−z), keeps C out of the hand (clearance ≥ ``margin``, trilinear near the surface as
+    :func:`clearance`) and the hand above the table: ``(J,)`` bool.
+
+    Moving the hand back by ``d`` moves every point of C by ``+d`` along z in the hand's frame, so
+    C is transformed once per pose, and only the points that land inside the SDF grid at some
+    distance are read at all: the others read the grid's border, which is free (the test falls
+    back to reading everything when ``margin`` exceeds the border's value).
+    """
+    J = theta.shape[0]
+    sdf = pb.sdf
+    if margin > sdf.border_min():
+        ok = torch.ones(J, dtype=torch.bool, device=theta.device)
+        approach = Q.to_rotmat(theta[:, 3:])[:, :, 2]
+        for d in distances:
+            th_d = torch.cat([theta[:, :3] - d * approach, theta[:, 3:]], dim=-1)
+            ok &= clearance(pb, th_d, preshape) >= margin
+        return ok & _approach_above_table(pb, theta, preshape, distances)
+    C = pb.scene_points
+    nx, ny, nz = sdf.spec.shape
+    shift = [d / sdf.spec.voxel for d in distances]  # cells along +z
+    idx = sdf.indexer(theta.dtype)
+    ok = torch.ones(J, dtype=torch.bool, device=theta.device)
+    for s in range(0, J, chunk):
+        th, pre = theta[s : s + chunk], preshape[s : s + chunk]
+        A = len(th)
+        R = Q.to_rotmat(th[:, 3:])
+        offset = pb.tcp[pre] - (th[:, None, :3] @ R).squeeze(1)
+        bias = torch.addcmul(idx.offset, offset, idx.scale).reshape(1, 3 * A)
+        u = torch.addmm(bias, C, (R * idx.scale).permute(1, 0, 2).reshape(3, 3 * A)).view(-1, A, 3)  # (M, A, 3) cells at the grasp
+        ux, uy, uz = u.unbind(-1)
+        inside = (ux > -1) & (ux < nx) & (uy > -1) & (uy < ny) & (uz > -1 - max(shift)) & (uz < nz)
+        m_i, a_i = inside.nonzero(as_tuple=True)
+        if m_i.numel() == 0:
+            continue
+        uk = u[m_i, a_i]  # (K, 3)
+        pre_k = pre[a_i]
+        base = (pre_k * sdf.cells).to(theta.dtype)
+        blocked = torch.zeros(A, dtype=torch.bool, device=theta.device)
+        for dz in shift:
+            ud = uk + torch.tensor([0.0, 0.0, dz], dtype=uk.dtype, device=uk.device)
+            cell = ud.round().clamp_(idx.zero, idx.upper)
+            vals = torch.take(sdf.values, (cell @ idx.strides + base).long())
+            near = (vals < 2.0 * sdf.spec.voxel).nonzero().squeeze(-1)
+            if near.numel():
+                vals[near] = sdf.trilinear(sdf.cell_to_frame(ud[near]), pre_k[near])
+            bad = a_i[vals < margin]
+            blocked[bad] = True
+        ok[s : s + chunk] = ~blocked
+    return ok & _approach_above_table(pb, theta, preshape, distances)
+
+
+def _approach_above_table(pb: Problem, theta: Tensor, preshape: Tensor, distances: list[float]) -> Tensor:
+    """Whether the hand stays above the table at every approach distance."""
+    ok = torch.ones(theta.shape[0], dtype=torch.bool, device=theta.device)
+    if not pb.has_table:
+        return ok
+    R = Q.to_rotmat(theta[:, 3:])
+    for d in distances:
+        th_d = torch.cat([theta[:, :3] - d * R[:, :, 2], theta[:, 3:]], dim=-1)
+        ok &= hand_min_z(pb, th_d, preshape, R=R) >= 0
+    return ok
 
 
 def free_in_order(

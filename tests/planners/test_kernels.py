@@ -1,0 +1,123 @@
+"""The fused kernels of the planners' hot loops agree with the plain computations they replace."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from shapegrasp.geometry import quaternion as Q
+from shapegrasp.planners.config import ASICPConfig
+from shapegrasp.planners.problem import problem_for
+from tests.planners.conftest import box_scene
+
+
+@pytest.fixture(scope="module")
+def problem():
+    from shapegrasp.grippers import load_gripper
+    from shapegrasp.io.prepare import prepare
+
+    pts, cam = box_scene()
+    inp = prepare(pts, table="z0", viewpoint=cam)
+    return problem_for(inp, load_gripper("franka"), ASICPConfig(), torch.device("cpu"), 0)
+
+
+def _poses(pb, spread: float, seed: int = 0) -> torch.Tensor:
+    gen = torch.Generator().manual_seed(seed)
+    th = pb.theta0.clone()
+    th[:, :3] = pb.com + spread * torch.randn(th.shape[0], 3, generator=gen, dtype=th.dtype)
+    th[:, 3:] = Q.normalize(th[:, 3:] + 0.2 * torch.randn(th.shape[0], 4, generator=gen, dtype=th.dtype))
+    return th
+
+
+def test_lookup_frames_reads_the_cells_of_the_transformed_points(problem):
+    from shapegrasp.planners.matching import shared_points_local
+
+    pb = problem
+    th = _poses(pb, 0.03)
+    R = Q.to_rotmat(th[:, 3:])
+    offset = pb.tcp[pb.preshape] - (th[:, None, :3] @ R).squeeze(1)
+    C = pb.scene_points
+    vals, cells = pb.sdf.lookup_frames(C, R, offset, pb.preshape)
+    local = shared_points_local(C, R, offset)
+    assert vals.shape == (th.shape[0], len(C)) and cells.shape == (th.shape[0], len(C), 3)
+    # the cell coordinates are the points in each hand's frame, in cells
+    assert torch.allclose(pb.sdf.cell_to_frame(cells), local, atol=1e-6)
+    # and the values are the nearest cells' (up to points within float rounding of a cell boundary)
+    ref = pb.sdf.lookup(local, pb.preshape[:, None])
+    assert (vals == ref).float().mean() > 0.9995
+    assert bool((vals < 0).any()) and bool((vals > 0).any())  # the poses do meet the box
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.002, 1.0])
+def test_approach_test_equals_testing_every_distance(problem, margin):
+    """Reading only the points that can enter the hand's grid gives the same verdict as reading
+    all of C at each approach distance (margin 1 m is above the grid's border: the full path)."""
+    from shapegrasp.planners.icp import hand_min_z
+    from shapegrasp.planners.select import approach_free, clearance
+
+    pb = problem
+    th = _poses(pb, 0.15, seed=1)  # many are free at the grasp and blocked on the way in
+    # and hands beyond the box facing away from it: the box starts behind the hand's grid and
+    # the hand sweeps through it on the way in
+    away = []
+    for s in (0.15, 0.17, 0.19):
+        for dz in (0.0, 0.02, 0.04):
+            a = torch.tensor([1.0, 0.0, 0.0], dtype=th.dtype)
+            q = torch.tensor([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0], dtype=th.dtype)  # +z to +x
+            away.append(torch.cat([pb.com + s * a + torch.tensor([0.0, 0.0, dz], dtype=th.dtype), q]))
+    th = torch.cat([th, torch.stack(away)])
+    pre = torch.cat([pb.preshape, torch.zeros(len(away), dtype=pb.preshape.dtype)])
+    distances = [0.03, 0.06, 0.09, 0.12, 0.15]
+    approach = Q.to_rotmat(th[:, 3:])[:, :, 2]
+    ref = torch.ones(th.shape[0], dtype=torch.bool)
+    for d in distances:
+        th_d = torch.cat([th[:, :3] - d * approach, th[:, 3:]], dim=-1)
+        ref &= (clearance(pb, th_d, pre) >= margin) & (hand_min_z(pb, th_d, pre) >= 0)
+    got = approach_free(pb, th, pre, distances, margin)
+    assert torch.equal(got, ref)
+    if margin < 1.0:
+        assert 0 < int(ref.sum()) < th.shape[0]  # both verdicts occur
+        assert not bool(ref[-len(away) :].all())
+
+
+def test_contacts_match_a_direct_count(problem):
+    """Closing-region counts, squeeze and alignment against a plain numpy evaluation per pose."""
+    from shapegrasp.planners.contact import grasp_contacts, hand_geometry
+
+    pb = problem
+    th = _poses(pb, 0.02, seed=2)[:80]
+    pre = pb.preshape[:80]
+    hand = hand_geometry(pb.gripper, pb.device, pb.dtype)
+    pts, nrm, shadow = pb.object_points, pb.object_normals(), pb.shadow
+    got = grasp_contacts(th, pre, hand, pts, nrm, shadow, pb.com, single_view=True)
+    P = torch.cat([pts, shadow]).double().numpy()
+    seen = np.r_[np.ones(len(pts), bool), np.zeros(len(shadow), bool)]
+    N = np.r_[nrm.double().numpy(), np.zeros((len(shadow), 3))]
+    checked = 0
+    for j in range(len(th)):
+        R = Q.to_rotmat(th[j, 3:]).double().numpy()
+        local = (P - th[j, :3].double().numpy()) @ R
+        p = int(pre[j])
+        lo = np.array([hand.x_lo[p], hand.y_minus[p], hand.z_palm[p]], dtype=np.float64)
+        hi = np.array([hand.x_hi[p], hand.y_plus[p], hand.z_tip[p]], dtype=np.float64)
+        inr = ((local >= lo - 1e-6) & (local <= hi + 1e-6)).all(1)
+        inr_strict = ((local >= lo + 1e-6) & (local <= hi - 1e-6)).all(1)
+        # points within float rounding of the box's faces may fall either way
+        assert int(inr_strict.sum()) <= got.region_seen[j] + got.region_shadow[j] <= int(inr.sum())
+        if inr.sum() != inr_strict.sum() or not inr.any():
+            continue
+        checked += 1
+        assert got.region_seen[j] == int((inr & seen).sum())
+        y = local[inr, 1]
+        assert got.squeeze[j] == pytest.approx(y.max() - y.min(), abs=1e-5)
+        top = y.max()
+        patch = inr.copy()
+        patch[inr] = y >= top - 0.004
+        sp = patch & seen
+        if sp.any():
+            cos = N[sp] @ R[:, 1]
+            a = np.sort(cos)[(len(cos) - 1) // 2]  # torch's nanmedian: the lower middle value
+            if a >= 0 and got.alignment[j] >= 0:
+                assert got.alignment[j] <= a + 1e-5
+    assert checked >= 10
