@@ -40,6 +40,9 @@ def main(argv=None) -> int:
     ap.add_argument("--particles", type=int, default=None, help="warm.particles (default: the config's)")
     ap.add_argument("--sgd-iterations", type=int, default=None, help="warm.sgd_iterations (default: the config's)")
     ap.add_argument("--max-grasps", type=int, default=None, help="warm.max_grasps (default: the config's)")
+    ap.add_argument(
+        "--keep-previous", default=None, action=argparse.BooleanOptionalAction, help="warm.keep_previous (default: the config's)"
+    )
     ap.add_argument("--out", default="runs/warm_start.json")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -57,7 +60,12 @@ def main(argv=None) -> int:
     from shapegrasp.sim.trial import run_trial
 
     gripper = load_gripper("franka")
-    chosen = (("particles", args.particles), ("sgd_iterations", args.sgd_iterations), ("max_grasps", args.max_grasps))
+    chosen = (
+        ("particles", args.particles),
+        ("sgd_iterations", args.sgd_iterations),
+        ("max_grasps", args.max_grasps),
+        ("keep_previous", args.keep_previous),
+    )
     warm_cfg = {k: v for k, v in chosen if v is not None}
     config = {"warm": warm_cfg} if warm_cfg else None
     cam = CameraConfig(elevation=45.0)

@@ -63,7 +63,21 @@ def test_warm_start_on_the_same_view_is_at_least_as_good(sim_gripper, box_input,
     assert again.grasps and all(g.clearance >= 0 for g in again.grasps)
     assert again.best.score >= first.best.score - 1e-3
     assert again.best.matching_error <= first.best.matching_error * 1.05 + 1e-7
-    assert again.stats["particles"] < first.stats["particles"]  # a few particles per preshape, not a new plan
+    assert again.stats["warm_start"]["particles"] < first.stats["particles"]  # a few particles per preshape, not a new plan
+
+
+def test_the_previous_particles_compete_with_their_refined_versions(sim_gripper, box_input, first):
+    """With ``keep_previous`` the previous best grasp stays a candidate: on the same view the
+    updated top grasp matches at least as well as the previous one; without, the few iterations
+    may move it (the particles end a plan oscillating at the surface)."""
+    kept = plan(box_input, sim_gripper("franka"), method="as-icp", config=FAST, seed=1, warm_start=first)
+    alone = plan(
+        box_input, sim_gripper("franka"), method="as-icp", config={**FAST, "warm": {"keep_previous": False}}, seed=1, warm_start=first
+    )
+    n = alone.stats["warm_start"]["particles"]
+    assert kept.stats["particles"] == 2 * n and alone.stats["particles"] == n
+    assert kept.best.matching_error <= first.best.matching_error + 1e-7
+    assert kept.best.score >= alone.best.score - 1e-6
 
 
 def test_warm_start_follows_the_object(sim_gripper, first):

@@ -152,6 +152,7 @@ class WarmConfig:
     motion_trim: float = 0.01  # m: pairs farther apart than this are left out of the motion estimate
     min_overlap: float = 0.5  # share of the previous object points that must find a new one after the alignment; fewer: plan from scratch
     max_motion: float = 0.15  # m: a larger displacement of the object (its centroid) plans from scratch
+    keep_previous: bool = True  # the moved previous particles are ranked beside their refined versions
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,9 @@ object cloud they were matched to. ``plan(new_view, ..., warm_start=previous)`` 
    the rest by score, whatever their preshape: without the Stein phase nothing needs them in
    equal blocks per preshape) by it,
 3. runs ``warm.sgd_iterations`` SGD-ICP iterations on the new cloud with the whole inner surface
-   (no mini-batch ramp: the particles are already near their optimum), and
-4. ranks them as a plan from scratch does (collision test with the approach, contact ranking).
+   (no mini-batch ramp: the particles are already near their optimum),
+4. ranks them as a plan from scratch does (collision test with the approach, contact ranking),
+   beside the moved particles as they were (``warm.keep_previous``).
 
 The Stein phase is not repeated. The particles of the previous plan are already spread by it, and
 measured on household-val views, Stein updates from converged particles move them off the
@@ -234,8 +235,15 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
     theta = pb.theta0
     loop = SGDLoop.of(cfg, w.sgd_iterations, 0, lambda k: 1.0)
     theta, converged = run_sgd(pb, theta, loop, hist)
-    timer.lap("optimise")
     info.update(used=True, particles=int(pb.J), sgd_iterations=int(w.sgd_iterations))
+    if w.keep_previous:
+        # the moved previous particles compete beside their refined versions: on a still object the
+        # previous best grasp stays available, whatever the few iterations did to it (particles
+        # end a plan oscillating at the surface, and their last collision-free iterate is kept)
+        theta = torch.cat([theta, pb.theta0])
+        converged = torch.cat([converged, torch.zeros_like(converged)])
+        pb.preshape = torch.cat([pb.preshape, pb.preshape])
+    timer.lap("optimise")
     # a few grasps wanted: test a few candidates at a time; many: the usual chunks (fewer calls)
     chunk = 16 if w.max_grasps <= 16 else 64
     return finish(
