@@ -108,27 +108,10 @@ def test_antipodal_grasps_close_across_opposite_faces_of_a_box(box, franka):
     assert res.method == "antipodal" and len(res.grasps) >= 10
     scores = [g.score for g in res.grasps]
     assert scores == sorted(scores, reverse=True)
-    hand = hand_geometry(franka, torch.device("cpu"), torch.float64)
     pb = baseline_problem(inp, franka, 128, torch.device("cpu"), 0)
     cand, _ = antipodal_candidates(pb, inp, AntipodalConfig(), 0)  # the same run, to read its contacts
-    for gr in res.grasps[:5]:
-        R = Q.to_rotmat(torch.as_tensor(gr.pose[3:])).numpy()
-        closing = R[:, 1]
-        axis = int(np.abs(closing).argmax())
-        angle = math.degrees(math.acos(min(1.0, abs(closing[axis]))))
-        assert angle < 10.0, f"closing axis {angle:.1f} degrees off the face normal"
-        k = gr.preshape_index
-        # independent geometry: both opposite faces of the true box lie between the fingers,
-        # one on each side, and each overlaps the closing region of the finger pads
-        for sign in (-1.0, 1.0):
-            local = (face_samples(axis, sign) - gr.tcp) @ R  # TCP frame
-            x, y, z = local.T
-            inside = (x >= hand.x_lo[k].item()) & (x <= hand.x_hi[k].item())
-            inside &= (z >= hand.z_palm[k].item()) & (z <= hand.z_tip[k].item())
-            assert inside.sum() >= 3, f"face {sign:+.0f} of axis {axis} misses the fingers"
-            assert np.all((y[inside] > hand.y_minus[k].item()) & (y[inside] < hand.y_plus[k].item())), "a finger inside the box"
-        ys = [((face_samples(axis, s) - gr.tcp) @ R)[:, 1].mean() for s in (-1.0, 1.0)]
-        assert ys[0] * ys[1] < 0, "both faces on the same side of the grasp centre"
+    axes = _closes_across_opposite_faces(franka, res.grasps[:5], tol_deg=10.0, fingers_outside=True)
+    for gr, axis in zip(res.grasps[:5], axes):
         assert cand.force_closure[gr.particle] and cand.score[gr.particle].item() == pytest.approx(gr.score, abs=1e-6)
         if kind == "full":
             # the planner's own contact patches sit on the two opposite faces
@@ -213,10 +196,13 @@ def test_plan_antipodal_from_the_command_line(tmp_path, capsys):
     assert json.loads(out2.read_text())["method"] == "random"
 
 
-def _closes_across_opposite_faces(franka, grasps, tol_deg):
+def _closes_across_opposite_faces(franka, grasps, tol_deg, fingers_outside=False):
     """Independent geometry: the closing axis is a face normal of the true box and both of its
-    faces lie between the fingers, one on each side of the grasp centre."""
+    faces overlap the closing region of the finger pads, one on each side of the grasp centre
+    (measured over the face's samples in the region; with ``fingers_outside``, over the whole face,
+    and no finger inside the box). Returns each grasp's closing axis (0, 1, 2: x, y, z)."""
     hand = hand_geometry(franka, torch.device("cpu"), torch.float64)
+    axes = []
     for gr in grasps:
         R = Q.to_rotmat(torch.as_tensor(gr.pose[3:])).numpy()
         closing = R[:, 1]
@@ -231,8 +217,12 @@ def _closes_across_opposite_faces(franka, grasps, tol_deg):
             inside = (x >= hand.x_lo[k].item()) & (x <= hand.x_hi[k].item())
             inside &= (z >= hand.z_palm[k].item()) & (z <= hand.z_tip[k].item())
             assert inside.sum() >= 3, f"face {sign:+.0f} of axis {axis} misses the fingers"
-            ys.append(y[inside].mean())
+            if fingers_outside:
+                assert np.all((y[inside] > hand.y_minus[k].item()) & (y[inside] < hand.y_plus[k].item())), "a finger inside the box"
+            ys.append(y.mean() if fingers_outside else y[inside].mean())
         assert ys[0] * ys[1] < 0, "both faces on the same side of the grasp centre"
+        axes.append(axis)
+    return axes
 
 
 def test_splitpso_finds_the_two_opposite_faces_of_a_box(box, franka):
