@@ -167,12 +167,19 @@ class StackedField:
         """
         A, M = R.shape[0], points.shape[0]
         idx = self.indexer(points.dtype)
-        bias = torch.addcmul(idx.offset, offset, idx.scale).reshape(1, 3 * A)  # (offset − origin) / voxel
-        u = torch.addmm(bias, points, (R * idx.scale).permute(1, 0, 2).reshape(3, 3 * A))  # (M, 3A)
+        u = self.frame_cells(points, R, offset)  # (M, 3A)
         cell = u.round().clamp_(idx.zero.repeat(A), idx.upper.repeat(A))
         flat = (cell.view(M * A, 3) @ idx.strides).view(M, A) + (preshape * self.cells).to(points.dtype)
         vals = torch.take(self.values, flat.long())
         return vals.T, u.view(M, A, 3).permute(1, 0, 2)
+
+    def frame_cells(self, points: Float[Tensor, "M 3"], R: Float[Tensor, "A 3 3"], offset: Float[Tensor, "A 3"]) -> Float[Tensor, "M 3A"]:
+        """Unrounded cell coordinates of ``points @ R[a] + offset[a]`` for every frame ``a``, as
+        one ``(M, 3A)`` block (point ``m``'s coordinates in frame ``a`` at columns ``3a..3a+2``)."""
+        A = R.shape[0]
+        idx = self.indexer(points.dtype)
+        bias = torch.addcmul(idx.offset, offset, idx.scale).reshape(1, 3 * A)  # (offset − origin) / voxel
+        return torch.addmm(bias, points, (R * idx.scale).permute(1, 0, 2).reshape(3, 3 * A))
 
     def border_min(self) -> float:
         """Smallest value on the faces of any of the stacked grids: what a point outside the grid
@@ -268,7 +275,8 @@ def matching_loss_and_grad(
     com_radius: float | None = None,
     viewpoint: Tensor | None = None,
     occluded_weight: float = 1.0,
-) -> tuple[Float[Tensor, " J"], Float[Tensor, " J"], Float[Tensor, "J 7"]]:
+    with_grad: bool = True,
+) -> tuple[Float[Tensor, " J"], Float[Tensor, " J"], Float[Tensor, "J 7"] | None]:
     """``L = w_com L_com + w_ct L_ct`` (eq. 3.2 / 4.2) and the gradient of ``½ L`` (eqs. 3.5-3.6).
 
     ``S`` is each particle's inner-surface cloud in its TCP frame, so the TCP is the origin and
@@ -286,7 +294,8 @@ def matching_loss_and_grad(
     ``occluded_weight`` times (1: the thesis; 0: they do not pull).
 
     Returns:
-        total loss ``(J,)``, contact loss ``L_ct (J,)``, gradient ``(J, 7)``.
+        total loss ``(J,)``, contact loss ``L_ct (J,)``, gradient ``(J, 7)`` (None with
+        ``with_grad=False``: the loss alone, for a gradient-free optimiser).
     """
     Sw = transform(theta, S, R)  # (J, N, 3) in the object frame
     r = field.nearest(Sw)  # (J, N, 3) closest object points
@@ -304,6 +313,8 @@ def matching_loss_and_grad(
         r2 = com_radius * com_radius
         fall = torch.exp(-d2 / r2)
         L_com, g_com = r2 * (1.0 - fall), e_com * fall[:, None]
+    if not with_grad:
+        return w_com * L_com + w_ct * L_ct, L_ct, None
     g = pair_grad(theta, S, e, wn * w_ct)
     g[:, :3] += w_com * g_com
     return w_com * L_com + w_ct * L_ct, L_ct, g

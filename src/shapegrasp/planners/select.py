@@ -130,8 +130,7 @@ def approach_free(pb: Problem, theta: Tensor, preshape: Tensor, distances: list[
         A = len(th)
         R = Q.to_rotmat(th[:, 3:])
         offset = pb.tcp[pre] - (th[:, None, :3] @ R).squeeze(1)
-        bias = torch.addcmul(idx.offset, offset, idx.scale).reshape(1, 3 * A)
-        u = torch.addmm(bias, C, (R * idx.scale).permute(1, 0, 2).reshape(3, 3 * A)).view(-1, A, 3)  # (M, A, 3) cells at the grasp
+        u = sdf.frame_cells(C, R, offset).view(-1, A, 3)  # (M, A, 3) cells at the grasp
         ux, uy, uz = u.unbind(-1)
         inside = (ux > -1) & (ux < nx) & (uy > -1) & (uy < ny) & (uz > -1 - max(shift)) & (uz < nz)
         m_i, a_i = inside.nonzero(as_tuple=True)

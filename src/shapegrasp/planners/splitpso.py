@@ -52,7 +52,7 @@ def fitness(pb: Problem, theta: Tensor, preshape: Tensor, cfg: SplitPSOConfig) -
     R = Q.to_rotmat(theta[:, 3:])
     S, w = pb.S_tcp[preshape], pb.S_w[preshape]
     loss, _, _ = matching_loss_and_grad(
-        theta, S, w, pb.field, pb.com, cfg.w_com, cfg.w_ct, R, pb.com_radius, pb.viewpoint_t, pb.occluded_weight
+        theta, S, w, pb.field, pb.com, cfg.w_com, cfg.w_ct, R, pb.com_radius, pb.viewpoint_t, pb.occluded_weight, with_grad=False
     )
     near = (theta[:, :3] - pb.com).norm(dim=-1) < pb.obj_radius + pb.hand_radius[preshape] + 0.01
     col = collide(
