@@ -50,7 +50,7 @@ def test_motion_estimate_recovers_a_known_motion():
 def test_plans_keep_their_particles_best_first(first, box_input):
     st = first.particles
     assert isinstance(st, ParticleState) and st.gripper == "franka"
-    assert len(st.poses) == first.stats["particles"]
+    assert len(st.poses) == first.stats["particles"] + first.stats["turned_candidates"]  # the ranking's candidates
     # the first particle is the best grasp: its TCP, in the cloud frame
     assert np.allclose(st.poses[0, :3], first.best.tcp, atol=1e-6)
     assert np.allclose(st.object_points, box_input.to_cloud(box_input.object_points))

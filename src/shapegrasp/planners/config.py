@@ -127,6 +127,8 @@ class RankingConfig:
     advance_step: float = 0.003  # m per step of that push
     advance_table: float = 0.0005  # m: fingertips stop this far above the table
     advance_candidates: int = 48  # how many of the best candidates are pushed in
+    roll_candidates: int = 32  # the best candidates also tried turned about their approach onto the normals they face (0: off)
+    roll_min_angle: float = 3.0  # deg: a smaller turn adds no candidate
 
     def weights(self, gripper_weights: dict[str, float] | None = None) -> dict[str, float]:
         """The effective weights: this config's, then the gripper's, then the reference."""
@@ -531,7 +533,7 @@ def _validate(cfg: Any) -> None:
         if rk.method not in ("contacts", "loss"):
             raise ConfigError(f"ranking.method must be 'contacts' or 'loss', got {rk.method!r}")
         _non_negative(rk, "max_rms", "min_region_points", "min_seen_sides")
-        _non_negative(rk, "advance", "advance_table", "advance_candidates", "max_sweep_depth")
+        _non_negative(rk, "advance", "advance_table", "advance_candidates", "max_sweep_depth", "roll_candidates", "roll_min_angle")
         if not rk.advance_step > 0:
             raise ConfigError(f"ranking.advance_step must be positive, got {rk.advance_step!r}")
     if getattr(cfg, "occlusion_along", "ray") not in ("ray", "normal"):

@@ -13,7 +13,7 @@ shadow point closes on material nobody has seen, which is how a grasp "closes on
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
@@ -30,6 +30,7 @@ __all__ = [
     "estimate_normals",
     "GraspContacts",
     "grasp_contacts",
+    "roll_to_surface",
     "SYMMETRY_TOLERANCE",
 ]
 
@@ -122,6 +123,10 @@ class GraspContacts:
         }
         vals = {k: v[order].double().cpu().tolist() for k, v in cols.items()}
         return [{k: vals[k][i] for k in cols} for i in range(len(order))]
+
+    def cat(self, other: "GraspContacts") -> "GraspContacts":
+        """These grasps followed by ``other``'s."""
+        return GraspContacts(**{f.name: torch.cat([getattr(self, f.name), getattr(other, f.name)]) for f in fields(self)})
 
 
 def grasp_contacts(
@@ -240,3 +245,52 @@ def grasp_contacts(
         top_down=out["td"],
         sweep_low=sweep_low if sweep_low is not None else torch.full((J,), math.inf, dtype=dt, device=dev),
     )
+
+
+def roll_to_surface(
+    theta: Tensor,
+    preshape: Tensor,
+    hand: HandGeometry,
+    points: Tensor,
+    normals: Tensor,
+    widen: float = 0.01,
+    min_anisotropy: float = 0.3,
+    chunk: int = 128,
+) -> tuple[Tensor, Tensor]:
+    """Each TCP-frame pose turned about its approach axis so that the fingers close along the
+    surface normals they face: ``(rolled poses (J, 7), roll angle (J,))``, the angle 0 where the
+    pose is left as it is.
+
+    Shape matching settles the fingers where the inner surface fits the observed points, which
+    on a box seen from one side is often across a corner: the pads land on two faces at 45° and
+    the object turns out of the grasp. The observed normals of the material between the fingers
+    (the closing region widened by ``widen`` along the pads) are projected onto the hand's x–y
+    plane; the principal axis of their orientation tensor ``Σ n nᵀ`` (sign-free, so the normals
+    of a single view need no orientation) is the direction the fingers should close along. A
+    pose is turned when that tensor is anisotropic enough, ``(λ₁ − λ₂) / (λ₁ + λ₂) ≥
+    min_anisotropy`` (round objects and bare top faces give no direction), by the smaller of the
+    two turns that align its closing axis (+y) with it, about the TCP.
+    """
+    dev, dt = theta.device, theta.dtype
+    J = theta.shape[0]
+    angle = torch.zeros(J, dtype=dt, device=dev)
+    lo_all = torch.stack([hand.x_lo - widen, hand.y_minus, hand.z_palm], -1)
+    hi_all = torch.stack([hand.x_hi + widen, hand.y_plus, hand.z_tip], -1)
+    for s in range(0, J, chunk):
+        th, pre = theta[s : s + chunk], preshape[s : s + chunk]
+        c = len(th)
+        R = Q.to_rotmat(th[:, 3:])  # (c, 3, 3)
+        local = shared_points_local(points, R, -(th[:, None, :3] @ R).squeeze(1))  # (c, N, 3)
+        inr = ((local >= lo_all[pre][:, None]) & (local <= hi_all[pre][:, None])).all(-1).to(dt)  # (c, N)
+        n_loc = (normals @ R.permute(1, 0, 2).reshape(3, 3 * c)).view(-1, c, 3)  # (N, c, 3) normals, hand frame
+        nx, ny = n_loc[..., 0].T, n_loc[..., 1].T  # (c, N)
+        mxx, myy, mxy = (inr * nx * nx).sum(1), (inr * ny * ny).sum(1), (inr * nx * ny).sum(1)
+        spread = torch.sqrt((mxx - myy) ** 2 + 4.0 * mxy**2)
+        aniso = spread / (mxx + myy).clamp_min(1e-12)
+        phi = 0.5 * torch.atan2(2.0 * mxy, mxx - myy)  # principal axis, from the hand's +x
+        delta = torch.remainder(phi, math.pi) - 0.5 * math.pi  # the turn taking +y onto it (mod π), |δ| ≤ 90°
+        angle[s : s + chunk] = torch.where(aniso >= min_anisotropy, delta, torch.zeros_like(delta))
+    half = 0.5 * angle
+    turn = torch.stack([torch.cos(half), torch.zeros_like(half), torch.zeros_like(half), torch.sin(half)], -1)  # about local z
+    q = Q.normalize(Q.multiply(theta[:, 3:], turn))
+    return torch.cat([theta[:, :3], q], -1), angle

@@ -20,6 +20,8 @@ planner put them, one per grasp, and SVGD needs a population per preshape (docs/
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -99,6 +101,9 @@ def plan_refine(method: str, planning_input, gripper, cfg, device: torch.device,
         return PlanResult.of_planner(method, gripper, [], timer, cfg, stats, planning_input)
     pb.preshape = pb.preshape[idx]
     converged = converged[idx]
+    # every returned grasp is one of the given ones refined: no turned copies of them, whose
+    # matching error could exceed the seed's
+    cfg = dataclasses.replace(cfg, ranking=dataclasses.replace(cfg.ranking, roll_candidates=0))
     result = finish(method, pb, theta[idx], converged, cfg, planning_input, timer, hist, extra_stats={"refine": info}, max_grasps=0)
     seed_of = idx.cpu().tolist()
     for g in result.grasps:

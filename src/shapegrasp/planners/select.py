@@ -7,6 +7,7 @@ surface, and the matching error is recomputed with exact nearest neighbours over
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -299,6 +300,8 @@ def rank_particles(
     ``chunk`` candidates at a time in score order and stops once enough are free).
 
     Candidates are ordered by :func:`ranking_score` (the thesis: increasing loss); with
+    ``ranking.roll_candidates`` the best ones' copies turned about their approach axis onto the
+    normals their fingers face join them (appended to the poses and to ``pb.preshape``); with
     ``ranking.advance`` the best ``ranking.advance_candidates`` are first pushed in along their
     approach (:func:`advance_along_approach`) and scored again. The exact test
     (:func:`grasp_free`) then runs lazily in score order until enough free particles are found.
@@ -313,6 +316,8 @@ def rank_particles(
     scale = hand_scale(pb.gripper) / REFERENCE_HAND_SCALE
     weights = None if contacts is None else ranking.weights(pb.gripper.description.ranking)
     score = ranking_score(ranking, loss, me, cd, contacts, scale, weights)
+    if contacts is not None and ranking.roll_candidates > 0:
+        theta, me, cd, loss, score, contacts = _add_rolled(pb, theta, me, cd, loss, score, contacts, ranking, w_com, w_ct, scale, weights)
     final_contacts = contacts
     if contacts is not None and ranking.advance > 0 and ranking.advance_candidates > 0:
         final_contacts = None  # the advanced ones moved
@@ -329,6 +334,34 @@ def rank_particles(
     by_score = torch.argsort(-score, stable=True)
     order, clear, free, checked = free_in_order(pb, theta, pb.preshape, by_score, max_grasps, pregrasp, margin, chunk=chunk)
     return order, Evaluation(loss, me, cd, clear, free, score, final_contacts), checked, theta
+
+
+def _add_rolled(pb: Problem, theta, me, cd, loss, score, contacts, ranking, w_com, w_ct, scale, weights):
+    """The best ``ranking.roll_candidates`` candidates turned about their approach axis onto the
+    normals their fingers face (:func:`~shapegrasp.planners.contact.roll_to_surface`), appended
+    as new candidates (to ``theta`` and ``pb.preshape``) with their metrics, contacts and scores;
+    the originals stay, so the ranking chooses."""
+    from shapegrasp.planners.contact import hand_geometry, roll_to_surface
+
+    top = torch.argsort(-score, stable=True)[: ranking.roll_candidates]
+    hand = hand_geometry(pb.gripper, pb.device, pb.dtype)
+    rolled, angle = roll_to_surface(theta[top], pb.preshape[top], hand, pb.object_points, pb.object_normals())
+    keep = angle.abs() >= math.radians(ranking.roll_min_angle)
+    if not bool(keep.any()):
+        return theta, me, cd, loss, score, contacts
+    new, pre = rolled[keep], pb.preshape[top[keep]]
+    me_n, cd_n, loss_n = matching_metrics(pb, new, w_com, w_ct, preshape=pre)
+    ct_n = contacts_of(pb, new, pre)
+    score_n = ranking_score(ranking, loss_n, me_n, cd_n, ct_n, scale, weights)
+    pb.preshape = torch.cat([pb.preshape, pre])
+    return (
+        torch.cat([theta, new]),
+        torch.cat([me, me_n]),
+        torch.cat([cd, cd_n]),
+        torch.cat([loss, loss_n]),
+        torch.cat([score, score_n]),
+        contacts.cat(ct_n),
+    )
 
 
 def contacts_of(pb: Problem, theta: Tensor, preshape: Tensor):

@@ -56,6 +56,7 @@ def finish(
     """
     limit = cfg.max_grasps if max_grasps is None else max_grasps
     wanted = limit if rerank is None or not limit else max(limit, rerank[0])
+    particles = pb.J  # the ranking may add candidates (turned copies of the best)
     order, ev, checked, theta = rank_particles(
         pb, theta, cfg.w_com, cfg.w_ct, wanted, margin=cfg.clearance_margin, ranking=getattr(cfg, "ranking", None), chunk=chunk
     )
@@ -69,11 +70,12 @@ def finish(
     stats = PlanStats.of_input(
         planning_input,
         pb,
-        particles=pb.J,
+        particles=particles,
         preshapes=pb.P,
         collision_checked=int(checked),
         extra={
             "per_preshape": pb.n,
+            "turned_candidates": int(pb.J - particles),  # the ranking's turned copies of its best (RankingConfig.roll_candidates)
             "converged": int(converged.sum()),
             "collision_points_per_iteration": int(pb.col_count),
             "loss_history": hist.loss,
