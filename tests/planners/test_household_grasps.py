@@ -63,6 +63,19 @@ def test_marker_lying_on_the_table_gets_a_pinch_that_holds(franka):
     assert t.success, (t.failure, t.detail)
 
 
+@pytest.mark.parametrize("name", ["household/box_03", "household/box_09"])
+def test_a_tea_box_on_its_edge_gets_a_square_grasp_that_holds(franka, name):
+    """Boxes 3.1-3.2 cm thick standing on a long edge, seen from one side: matching alone settles
+    the pads across a corner of the top (AS-ICP's top grasp, alignment 0.14-0.32, slips on the
+    lift); the ranking's turned candidates close square across the thickness, and that holds."""
+    scene, pin = _view(name, franka, seed=0)
+    res = plan(pin, franka, method="as-icp", seed=0)
+    g = res.best
+    assert g.quality["alignment"] > 0.9 and g.quality["touch_sides"] == 2
+    t = run_trial(scene, g.pose, g.joints, 0.0)
+    assert t.success, (t.failure, t.detail)
+
+
 def test_mug_wider_than_the_opening_is_not_refused(franka):
     """A 9.3 cm mug: its view is wider than the 8 cm opening in every direction (the old rule
     refused it), but its rim and handle fit, so every planner returns grasps that close on it."""
