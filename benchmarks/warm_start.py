@@ -43,6 +43,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--keep-previous", default=None, action=argparse.BooleanOptionalAction, help="warm.keep_previous (default: the config's)"
     )
+    ap.add_argument("--roll-candidates", type=int, default=None, help="warm.roll_candidates (default: the config's)")
     ap.add_argument("--out", default="runs/warm_start.json")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -65,6 +66,7 @@ def main(argv=None) -> int:
         ("sgd_iterations", args.sgd_iterations),
         ("max_grasps", args.max_grasps),
         ("keep_previous", args.keep_previous),
+        ("roll_candidates", args.roll_candidates),
     )
     warm_cfg = {k: v for k, v in chosen if v is not None}
     config = {"warm": warm_cfg} if warm_cfg else None

@@ -155,6 +155,7 @@ class WarmConfig:
     min_overlap: float = 0.5  # share of the previous object points that must find a new one after the alignment; fewer: plan from scratch
     max_motion: float = 0.15  # m: a larger displacement of the object (its centroid) plans from scratch
     keep_previous: bool = True  # the moved previous particles are ranked beside their refined versions
+    roll_candidates: int = 0  # the update's ranking.roll_candidates (the previous plan's turned copies are among its particles already)
 
 
 @dataclass(frozen=True)

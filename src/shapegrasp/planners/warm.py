@@ -29,7 +29,7 @@ When the two clouds do not overlap after the alignment (another object, a motion
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -246,12 +246,13 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
     timer.lap("optimise")
     # a few grasps wanted: test a few candidates at a time; many: the usual chunks (fewer calls)
     chunk = 16 if w.max_grasps <= 16 else 64
+    ranked = replace(cfg, ranking=replace(cfg.ranking, roll_candidates=w.roll_candidates))
     return finish(
         method,
         pb,
         theta,
         converged,
-        cfg,
+        ranked,
         planning_input,
         timer,
         hist,
