@@ -26,7 +26,14 @@ def voxel_downsample(points: np.ndarray, voxel: float, normals: np.ndarray | Non
     if len(points) == 0:
         return points.reshape(0, 3), (None if normals is None else np.zeros((0, 3)))
     keys = np.floor(points / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    ijk = keys - keys.min(axis=0)
+    dims = ijk.max(axis=0) + 1
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) < 2.0**62:
+        # one int64 per voxel, ordered as the rows (x slowest): the same voxels, order and inverse
+        # as the row-wise unique below, without sorting structured rows
+        _, inverse, counts = np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], return_inverse=True, return_counts=True)
+    else:
+        _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
     out = np.zeros((len(counts), 3))
     np.add.at(out, inverse, points)

@@ -121,9 +121,11 @@ def _rotation(axis_angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + math.sin(th) * K + (1.0 - math.cos(th)) * (K @ K)
 
 
-def estimate_motion(previous: np.ndarray, current: np.ndarray, iterations: int = 20, trim: float = 0.01) -> MotionEstimate:
+def estimate_motion(
+    previous: np.ndarray, current: np.ndarray, iterations: int = 20, trim: float = 0.01, normals: np.ndarray | None = None
+) -> MotionEstimate:
     """Rigid motion taking ``previous`` ``(N, 3)`` onto ``current`` ``(M, 3)`` (both one object's
-    cloud, same frame).
+    cloud, same frame; ``normals``: ``current``'s unit normals, either orientation, default PCA).
 
     ICP from the centroid shift: three point-to-point (Kabsch) iterations over the pairs within
     4 × ``trim`` bring the clouds together, then point-to-plane Gauss-Newton iterations over the
@@ -140,7 +142,7 @@ def estimate_motion(previous: np.ndarray, current: np.ndarray, iterations: int =
     prev = np.asarray(previous, dtype=np.float64)
     cur = np.asarray(current, dtype=np.float64)
     tree = cKDTree(cur)
-    normals = estimate_normals(cur, 12)
+    normals = estimate_normals(cur, 12) if normals is None else np.asarray(normals, dtype=np.float64)
     R = np.eye(3)
     t = cur.mean(0) - prev.mean(0)
     k = 0
@@ -203,8 +205,21 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
     state = _check_state(warm_start, gripper)
     w = cfg.warm
     timer = StageTimer()
+    # the new cloud's normals, computed once: the motion's point-to-plane pairs (orientation does
+    # not matter there) and the ranking's contacts (facing the sensor) both use them
+    from shapegrasp.geometry.normals import estimate_normals
+
+    R_plan = np.asarray(planning_input.object_points, dtype=np.float64)
+    vp = getattr(planning_input, "viewpoint", None)
+    n_plan = estimate_normals(
+        R_plan,
+        12,
+        viewpoint=None if vp is None else np.asarray(vp, dtype=np.float64),
+        centroid=np.asarray(planning_input.com, dtype=np.float64),
+    )
+    rot_cloud_plan = Q.to_rotmat(np.asarray(planning_input.T_cloud_plan, dtype=np.float64)[3:])
     current = planning_input.to_cloud(planning_input.object_points)
-    motion = estimate_motion(state.object_points, current, w.motion_iterations, w.motion_trim)
+    motion = estimate_motion(state.object_points, current, w.motion_iterations, w.motion_trim, normals=n_plan @ rot_cloud_plan.T)
     timer.lap("motion")
     info = {
         "from_particles": int(len(state.poses)),
@@ -230,6 +245,7 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
     theta_plan = tf.compose_poses(T_plan_cloud.expand(len(poses), 7), moved)
 
     pb = problem_with_particles(planning_input, gripper, cfg, device, seed, theta_plan, pre)
+    pb.__dict__["_normals"] = torch.as_tensor(n_plan, dtype=pb.dtype, device=pb.device)  # pb.object_normals()
     timer.lap("setup")
     hist = History()
     theta = pb.theta0
