@@ -7,24 +7,27 @@ import numpy as np
 __all__ = ["voxel_downsample", "crop_box", "farthest_point_indices"]
 
 
-def voxel_downsample(points: np.ndarray, voxel: float, normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+def voxel_downsample(points: np.ndarray, voxel: float, normals: np.ndarray | None = None, return_inverse: bool = False):
     """Average the points (and normals) that fall in each cubic voxel of edge ``voxel`` metres.
 
-    Deterministic: voxels come out sorted by their integer coordinates.
+    Deterministic: voxels come out sorted by their integer coordinates (x slowest).
 
     Args:
         points: ``(N, 3)``.
         voxel: edge length in metres (> 0).
         normals: optional ``(N, 3)`` unit normals, averaged and renormalised per voxel.
+        return_inverse: also return the voxel ``(N,)`` of every input point.
 
     Returns:
-        ``(M, 3)`` points and ``(M, 3)`` normals (or None).
+        ``(M, 3)`` points and ``(M, 3)`` normals (or None), and with ``return_inverse`` the
+        ``(N,)`` voxel index of every point.
     """
     if voxel <= 0:
         raise ValueError("voxel must be positive")
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0:
-        return points.reshape(0, 3), (None if normals is None else np.zeros((0, 3)))
+        empty = (points.reshape(0, 3), (None if normals is None else np.zeros((0, 3))))
+        return (*empty, np.zeros(0, dtype=np.int64)) if return_inverse else empty
     keys = np.floor(points / voxel).astype(np.int64)
     ijk = keys - keys.min(axis=0)
     dims = ijk.max(axis=0) + 1
@@ -43,7 +46,7 @@ def voxel_downsample(points: np.ndarray, voxel: float, normals: np.ndarray | Non
         out_n = np.zeros((len(counts), 3))
         np.add.at(out_n, inverse, np.asarray(normals, dtype=np.float64))
         out_n /= np.maximum(np.linalg.norm(out_n, axis=1, keepdims=True), 1e-12)
-    return out, out_n
+    return (out, out_n, inverse) if return_inverse else (out, out_n)
 
 
 def crop_box(points: np.ndarray, lo, hi) -> np.ndarray:

@@ -17,6 +17,7 @@ import torch
 
 from shapegrasp.errors import CloudError, ConfigError
 from shapegrasp.geometry import quaternion as quat
+from shapegrasp.geometry.cloud import voxel_downsample
 from shapegrasp.geometry.sampling import fibonacci_sphere
 from shapegrasp.geometry.segment import (
     SEGMENT_RADIUS,
@@ -88,31 +89,20 @@ class PlanningInput:
 
 
 def fast_voxel_downsample(points: np.ndarray, voxel: float, return_inverse: bool = False):
-    """Average the points of each cubic voxel of edge ``voxel`` (same voxels and order as
-    :func:`shapegrasp.geometry.cloud.voxel_downsample`), packing the voxel index into one int64
-    so that a million points sort in a fraction of a second.
+    """Average the points of each cubic voxel of edge ``voxel``:
+    :func:`shapegrasp.geometry.cloud.voxel_downsample` (one packed integer key per voxel, so that
+    a million points sort in a fraction of a second), without normals.
 
     Args:
         points: ``(N, 3)`` metres.
         voxel: edge length in metres.
-
         return_inverse: also return the voxel ``(N,)`` of every input point.
 
     Returns:
         ``(M, 3)`` voxel centroids, sorted by voxel index (x slowest) (and the inverse).
     """
-    if len(points) == 0:
-        return (np.zeros((0, 3)), np.zeros(0, dtype=np.int64)) if return_inverse else np.zeros((0, 3))
-    ijk = np.floor(points / voxel).astype(np.int64)  # (N, 3)
-    ijk -= ijk.min(axis=0)
-    dims = ijk.max(axis=0) + 1  # (3,)
-    if float(dims[0]) * float(dims[1]) * float(dims[2]) >= 2.0**62:
-        raise CloudError(f"cloud spans too many {voxel} m voxels to downsample; crop it first")
-    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]  # (N,)
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    out = np.stack([np.bincount(inverse, weights=points[:, k], minlength=len(counts)) for k in range(3)], axis=1)
-    out /= counts[:, None]  # (M, 3)
-    return (out, inverse.reshape(-1)) if return_inverse else out
+    out, _, inverse = voxel_downsample(points, voxel, return_inverse=True)
+    return (out, inverse) if return_inverse else out
 
 
 def narrowest_width(points: np.ndarray) -> float:
