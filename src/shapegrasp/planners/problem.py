@@ -80,10 +80,8 @@ class Problem:
     def object_normals(self) -> Tensor:
         """``(N, 3)`` unit normals of R (PCA, facing the sensor when it is known); computed once."""
         if "_normals" not in self.__dict__:
-            from shapegrasp.planners.contact import estimate_normals
-
             R = self.object_points.detach().cpu().numpy().astype(np.float64)
-            n = estimate_normals(R, 12, viewpoint=self.viewpoint, centroid=self.com.detach().cpu().numpy().astype(np.float64))
+            n = object_normals_of(R, self.viewpoint, self.com.detach().cpu().numpy())
             self.__dict__["_normals"] = torch.as_tensor(n, dtype=self.dtype, device=self.device)
         return self.__dict__["_normals"]
 
@@ -153,6 +151,17 @@ def initial_tcp_poses(
     return sampling.gaussian_mixture_init(n, means, init.gmm_std_translation, math.radians(init.gmm_std_rotation_deg), generator=generator)
 
 
+def object_normals_of(points: np.ndarray, viewpoint, com) -> np.ndarray:
+    """``(N, 3)`` unit normals of the object cloud R (PCA over 12 neighbours), facing the sensor
+    where the ``viewpoint`` is known, else away from ``com``: those of :meth:`Problem.object_normals`
+    (the contact analysis), of the surface-anchored initial poses, and of a warm start's motion
+    estimate."""
+    from shapegrasp.geometry.normals import estimate_normals
+
+    vp = None if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
+    return estimate_normals(np.asarray(points, dtype=np.float64), 12, viewpoint=vp, centroid=np.asarray(com, dtype=np.float64))
+
+
 def shadow_points(points: np.ndarray, viewpoint: np.ndarray, depth: float, step: float, normals: np.ndarray | None = None) -> np.ndarray:
     """Points continuing each observed point ``depth`` metres further along its camera ray (or,
     with ``normals`` facing the sensor, straight into the surface along ``-normals``).
@@ -189,8 +198,13 @@ def build_problem(
     max_step: float | None = None,
     occluded_weight: float = 1.0,
     occlusion_along: str = "ray",
+    normals: np.ndarray | None = None,
 ) -> Problem:
     """Move the inputs to ``device`` and set up the particles.
+
+    ``normals``: the object points' unit normals (:func:`object_normals_of`), when the caller has
+    them already (a warm start); otherwise computed here if the options need them, else on first
+    use (:meth:`Problem.object_normals`).
 
     ``standoff`` (m) moves the matched copy of S out along its normals, so that matching it onto
     the object leaves that much room between the real surfaces; the collision test, which only
@@ -224,12 +238,8 @@ def build_problem(
     # the hand's extreme points, so the points above it are enough. Each iteration draws a fresh
     # subset (a mini-batch for the collision test); the final check uses all of C.
     viewpoint = getattr(planning_input, "viewpoint", None)
-    normals = None
-    if init.surface > 0 or (occlusion_along == "normal" and viewpoint is not None):
-        from shapegrasp.planners.contact import estimate_normals
-
-        vp = None if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
-        normals = estimate_normals(R_np, 12, viewpoint=vp, centroid=com_np)
+    if normals is None and (init.surface > 0 or (occlusion_along == "normal" and viewpoint is not None)):
+        normals = object_normals_of(R_np, viewpoint, com_np)
     shadow = None
     if occlusion_depth > 0 and viewpoint is not None:
         shadow = shadow_points(
@@ -296,7 +306,7 @@ def build_problem(
     return pb
 
 
-def problem_for(planning_input, gripper: Gripper, cfg, device: torch.device, seed: int) -> Problem:
+def problem_for(planning_input, gripper: Gripper, cfg, device: torch.device, seed: int, normals: np.ndarray | None = None) -> Problem:
     """:func:`build_problem` with the options of a planner config (SGD-ICP, AS-ICP, hybrid)."""
     return build_problem(
         planning_input,
@@ -312,17 +322,20 @@ def problem_for(planning_input, gripper: Gripper, cfg, device: torch.device, see
         max_step=getattr(cfg, "max_step", None),
         occluded_weight=getattr(cfg, "occluded_weight", 1.0),
         occlusion_along=getattr(cfg, "occlusion_along", "ray"),
+        normals=normals,
     )
 
 
-def problem_with_particles(planning_input, gripper: Gripper, cfg, device: torch.device, seed: int, theta: Tensor, preshape) -> Problem:
+def problem_with_particles(
+    planning_input, gripper: Gripper, cfg, device: torch.device, seed: int, theta: Tensor, preshape, normals: np.ndarray | None = None
+) -> Problem:
     """:func:`problem_for` whose particles are given: TCP-frame poses ``theta (K, 7)`` in the
     planning frame with their preshape indices ``(K,)``, any mix of preshapes (warm starts, refined
     grasps). ``n`` is 0: the particles are not in equal blocks per preshape, so no Stein phase."""
     from dataclasses import replace
 
     lean = replace(cfg, init=replace(cfg.init, method="fibonacci", per_preshape=1, top_down=0, surface=0))  # no initial poses to sample
-    pb = problem_for(planning_input, gripper, lean, device, seed)
+    pb = problem_for(planning_input, gripper, lean, device, seed, normals=normals)
     pb.theta0 = torch.as_tensor(theta).to(device=device, dtype=pb.dtype)
     pb.preshape = torch.as_tensor(np.asarray(preshape), device=device, dtype=torch.long)
     pb.n = 0

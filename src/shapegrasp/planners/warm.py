@@ -195,7 +195,7 @@ def _check_state(state, gripper) -> ParticleState:
 def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, seed: int, warm_start):
     """A plan of ``method`` (sgd-icp or as-icp) that starts from ``warm_start``'s particles."""
     from shapegrasp.planners.icp import History, SGDLoop, run_sgd
-    from shapegrasp.planners.problem import problem_with_particles
+    from shapegrasp.planners.problem import object_normals_of, problem_with_particles
     from shapegrasp.planners.registry import REGISTRY
     from shapegrasp.planners.sgd_icp import finish
     from shapegrasp.planners.stats import StageTimer
@@ -207,16 +207,7 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
     timer = StageTimer()
     # the new cloud's normals, computed once: the motion's point-to-plane pairs (orientation does
     # not matter there) and the ranking's contacts (facing the sensor) both use them
-    from shapegrasp.geometry.normals import estimate_normals
-
-    R_plan = np.asarray(planning_input.object_points, dtype=np.float64)
-    vp = getattr(planning_input, "viewpoint", None)
-    n_plan = estimate_normals(
-        R_plan,
-        12,
-        viewpoint=None if vp is None else np.asarray(vp, dtype=np.float64),
-        centroid=np.asarray(planning_input.com, dtype=np.float64),
-    )
+    n_plan = object_normals_of(planning_input.object_points, getattr(planning_input, "viewpoint", None), planning_input.com)
     rot_cloud_plan = Q.to_rotmat(np.asarray(planning_input.T_cloud_plan, dtype=np.float64)[3:])
     current = planning_input.to_cloud(planning_input.object_points)
     motion = estimate_motion(state.object_points, current, w.motion_iterations, w.motion_trim, normals=n_plan @ rot_cloud_plan.T)
@@ -244,8 +235,7 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
     moved = tf.compose_poses(T_new_prev.expand(len(poses), 7), torch.as_tensor(poses))
     theta_plan = tf.compose_poses(T_plan_cloud.expand(len(poses), 7), moved)
 
-    pb = problem_with_particles(planning_input, gripper, cfg, device, seed, theta_plan, pre)
-    pb.__dict__["_normals"] = torch.as_tensor(n_plan, dtype=pb.dtype, device=pb.device)  # pb.object_normals()
+    pb = problem_with_particles(planning_input, gripper, cfg, device, seed, theta_plan, pre, normals=n_plan)
     timer.lap("setup")
     hist = History()
     theta = pb.theta0
