@@ -75,9 +75,41 @@ def test_the_previous_particles_compete_with_their_refined_versions(sim_gripper,
         box_input, sim_gripper("franka"), method="as-icp", config={**FAST, "warm": {"keep_previous": False}}, seed=1, warm_start=first
     )
     n = alone.stats["warm_start"]["particles"]
-    assert kept.stats["particles"] == 2 * n and alone.stats["particles"] == n
+    ws = kept.stats["warm_start"]
+    assert alone.stats["particles"] == n
+    # the refined particles that were free at some iteration, and the previous ones that moved
+    assert kept.stats["particles"] == ws["refined_kept"] + ws["previous_kept"] and n < kept.stats["particles"] < 2 * n
     assert kept.best.matching_error <= first.best.matching_error + 1e-7
     assert kept.best.score >= alone.best.score - 1e-6
+
+
+def test_an_update_returns_no_grasp_twice(sim_gripper, box_input, first):
+    """A particle that collided at every iteration after its start returns that start, which is
+    its previous self: it is ranked once, so no pose comes back twice."""
+    again = plan(box_input, sim_gripper("franka"), method="as-icp", config=FAST, seed=1, warm_start=first)
+    poses = np.array([g.pose for g in again.grasps])
+    assert len(poses) > 5
+    d = np.abs(poses[:, None] - poses[None]).max(-1) + np.eye(len(poses))
+    assert d.min() > 0
+    assert again.stats["warm_start"]["previous_kept"] < again.stats["warm_start"]["particles"]
+
+
+def test_motion_estimate_does_not_spin_a_symmetric_object():
+    """A can slid without turning: about its axis nothing constrains the alignment, and the damped
+    steps leave it unturned instead of drifting there on the sampling noise."""
+    rng = np.random.default_rng(3)
+    a = rng.uniform(0, 2 * np.pi, 900)
+    z = rng.uniform(0.0, 0.12, 900)
+    can = np.c_[0.033 * np.cos(a), 0.033 * np.sin(a), z]
+    can = can[can[:, 0] < 0.01]  # one side, as a single view sees it
+    b = rng.uniform(0, 2 * np.pi, 900)
+    z2 = rng.uniform(0.0, 0.12, 900)
+    again = np.c_[0.033 * np.cos(b), 0.033 * np.sin(b), z2]
+    again = again[again[:, 0] < 0.01] + np.r_[0.01, 0.005, 0.0]  # resampled (another view), slid
+    m = estimate_motion(can, again)
+    assert m.angle_deg < 1.5  # undamped Gauss-Newton steps: 2.0° after all 20 iterations
+    assert abs(m.translation - np.hypot(0.01, 0.005)) < 2e-3
+    assert m.iterations < 20  # it stops once the steps are below 0.1 mm
 
 
 def test_warm_start_follows_the_object(sim_gripper, first):

@@ -24,7 +24,8 @@ def estimate_normals(
     pts = np.asarray(points, dtype=np.float64)
     k = int(min(max(k, 3), len(pts)))
     _, idx = cKDTree(pts).query(pts, k=k, workers=-1)  # (N, k)
-    nb = pts[idx] - pts[idx].mean(axis=1, keepdims=True)  # (N, k, 3)
+    nb = pts[idx]  # (N, k, 3)
+    nb = nb - nb.mean(axis=1, keepdims=True)
     _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))  # ascending eigenvalues
     n = vecs[:, :, 0]  # (N, 3) direction of least spread
     c = pts.mean(axis=0) if centroid is None else np.asarray(centroid, dtype=np.float64)

@@ -147,9 +147,9 @@ class RankingConfig:
 class WarmConfig:
     """Re-planning from the previous result (``plan(..., warm_start=...)``, :mod:`shapegrasp.planners.warm`)."""
 
-    particles: int = 80  # the best previous particles kept (returned grasps first, then by score; any preshape)
-    sgd_iterations: int = 8  # SGD-ICP iterations with the whole inner surface
-    max_grasps: int = 50  # ranked grasps returned (the exact test stops once this many are free)
+    particles: int = 64  # the best previous particles kept (returned grasps first, then by score; any preshape)
+    sgd_iterations: int = 4  # SGD-ICP iterations with the whole inner surface
+    max_grasps: int = 20  # ranked grasps returned (the exact test stops once this many are free)
     motion_iterations: int = 20  # ICP iterations estimating the object's apparent motion between the clouds
     motion_trim: float = 0.01  # m: pairs farther apart than this are left out of the motion estimate
     min_overlap: float = 0.5  # share of the previous object points that must find a new one after the alignment; fewer: plan from scratch

@@ -6,14 +6,15 @@ A plan of ``sgd-icp`` or ``as-icp`` keeps the particles it ended with (:class:`P
 object cloud they were matched to. ``plan(new_view, ..., warm_start=previous)`` then
 
 1. estimates the object's apparent motion between the two clouds (:func:`estimate_motion`, a
-   trimmed point-to-point ICP from the centroid shift; the object moved, or the camera did),
+   trimmed point-to-plane ICP from the centroid shift; the object moved, or the camera did),
 2. moves the best ``warm.particles`` previous particles (its grasps in their order first, then
    the rest by score, whatever their preshape: without the Stein phase nothing needs them in
    equal blocks per preshape) by it,
 3. runs ``warm.sgd_iterations`` SGD-ICP iterations on the new cloud with the whole inner surface
    (no mini-batch ramp: the particles are already near their optimum),
 4. ranks them as a plan from scratch does (collision test with the approach, contact ranking),
-   beside the moved particles as they were (``warm.keep_previous``).
+   beside the moved particles as they were (``warm.keep_previous``), each pose once, and returns
+   the best ``warm.max_grasps`` (20: an update is for following an object at a high rate).
 
 The Stein phase is not repeated. The particles of the previous plan are already spread by it, and
 measured on household-val views, Stein updates from converged particles move them off the
@@ -101,6 +102,11 @@ class MotionEstimate:
         return math.degrees(float(Q.geodesic_angle(self.pose[3:], np.array([1.0, 0.0, 0.0, 0.0]))))
 
 
+_DAMPING = 1e-4  # of the point-to-plane steps, relative to the mean diagonal of the Gauss-Newton matrix
+_STOP_STEP = 1e-4  # m: the motion estimate stops once a step moves the paired points by less than this, rms
+# (pairs switching neighbours keep the steps from reaching 0; the SGD-ICP iterations that follow refine the grasps)
+
+
 def _kabsch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation and translation minimising ``Σ |R a + t − b|²``."""
     ca, cb = a.mean(0), b.mean(0)
@@ -122,14 +128,19 @@ def _rotation(axis_angle: np.ndarray) -> np.ndarray:
 
 
 def estimate_motion(
-    previous: np.ndarray, current: np.ndarray, iterations: int = 20, trim: float = 0.01, normals: np.ndarray | None = None
+    previous: np.ndarray,
+    current: np.ndarray,
+    iterations: int = 20,
+    trim: float = 0.01,
+    normals: np.ndarray | None = None,
 ) -> MotionEstimate:
     """Rigid motion taking ``previous`` ``(N, 3)`` onto ``current`` ``(M, 3)`` (both one object's
     cloud, same frame; ``normals``: ``current``'s unit normals, either orientation, default PCA).
 
     ICP from the centroid shift: three point-to-point (Kabsch) iterations over the pairs within
-    4 × ``trim`` bring the clouds together, then point-to-plane Gauss-Newton iterations over the
-    pairs within ``trim`` (normals of ``current`` by PCA) refine it. Point-to-plane is what makes
+    4 × ``trim`` bring the clouds together, then damped point-to-plane Gauss-Newton iterations
+    over the pairs within ``trim`` (normals of ``current`` by PCA), turning about the pairs'
+    centroid, refine it until a step moves the pairs by less than 0.1 mm rms. Point-to-plane is what makes
     it exact on voxel-downsampled clouds: two 5 mm voxel grids sample a face at different places,
     which pulls point-to-point pairs along the face (a box turned by 10° read as 6.8°) but not off it.
     Pairs farther apart than the gate are left out, so that the parts one view sees and the other
@@ -157,12 +168,16 @@ def estimate_motion(
             R, t = _kabsch(prev[inl], cur[j[inl]])
             continue
         p, q, n = moved[inl], cur[j[inl]], normals[j[inl]]
-        A = np.concatenate([np.cross(p, n), n], axis=1)  # (K, 6): d(residual)/d(rotation, translation)
+        c = p.mean(0)  # turn about the pairs' centroid: rotation and translation decouple
+        A = np.concatenate([np.cross(p - c, n), n], axis=1)  # (K, 6): d(residual)/d(rotation, translation)
         b = ((q - p) * n).sum(1)
-        x = np.linalg.solve(A.T @ A + 1e-9 * np.eye(6), A.T @ b)
+        H = A.T @ A
+        # damped (Levenberg-Marquardt): a motion the surface does not constrain (about the axis of
+        # a can or a bowl, along the plane of a plate) stays put instead of drifting on noise
+        x = np.linalg.solve(H + _DAMPING * np.trace(H) / 6.0 * np.eye(6), A.T @ b)
         dR = _rotation(x[:3])
-        R, t = dR @ R, dR @ t + x[3:]
-        if np.linalg.norm(x) < 1e-6:
+        R, t = dR @ R, dR @ (t - c) + c + x[3:]
+        if np.sqrt(np.square(np.cross(x[:3], p - c) + x[3:]).sum(1).mean()) < _STOP_STEP:
             break
     moved = prev @ R.T + t
     d, j = tree.query(moved, workers=1)
@@ -240,15 +255,26 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
     hist = History()
     theta = pb.theta0
     loop = SGDLoop.of(cfg, w.sgd_iterations, 0, lambda k: 1.0)
-    theta, converged = run_sgd(pb, theta, loop, hist)
+    free_seen: list = []
+    theta, converged = run_sgd(pb, theta, loop, hist, free_seen=free_seen)
     info.update(used=True, particles=int(pb.J), sgd_iterations=int(w.sgd_iterations))
     if w.keep_previous:
         # the moved previous particles compete beside their refined versions: on a still object the
         # previous best grasp stays available, whatever the few iterations did to it (particles
-        # end a plan oscillating at the surface, and their last collision-free iterate is kept)
-        theta = torch.cat([theta, pb.theta0])
-        converged = torch.cat([converged, torch.zeros_like(converged)])
-        pb.preshape = torch.cat([pb.preshape, pb.preshape])
+        # end a plan oscillating at the surface, and their last collision-free iterate is kept).
+        # A particle that collided at every iteration after its start returns that start: it is
+        # its previous self already (a third to a half of them on household-val views), and is
+        # not ranked twice.
+        moved = ~(theta == pb.theta0).all(dim=1)
+        # A refined particle that the in-loop test found in collision at every iteration is no
+        # candidate (on household-val views not one of them passed the exact test); its
+        # previous self, tested once at the start, stays.
+        refined = free_seen[0]
+        theta = torch.cat([theta[refined], pb.theta0[moved]])
+        converged = torch.cat([converged[refined], torch.zeros_like(converged[moved])])
+        pb.preshape = torch.cat([pb.preshape[refined], pb.preshape[moved]])
+        info["previous_kept"] = int(moved.sum())
+        info["refined_kept"] = int(refined.sum())
     timer.lap("optimise")
     # a few grasps wanted: test a few candidates at a time; many: the usual chunks (fewer calls)
     chunk = 16 if w.max_grasps <= 16 else 64
