@@ -47,7 +47,16 @@ CONFIGS: dict[str, str] = {
     **{f"bt{v}": f"bandwidth_translation: {v}\n" for v in ("0.0001", "0.001", "0.01")},
     **{f"br{v}": f"bandwidth_rotation: {v}\n" for v in ("0.05", "0.5")},
     **{f"w{w}": f"model: {ROOT / f'w{w}'}\n" for w in (256, 512)},
+    **{f"full_{v}": f"model: {ROOT / f'full_{v}'}\n" for v in ("posed", "w512")},
 }
+# the shipped model's data and training recipe (docs/RESULTS.md, "The energy model and the hybrid")
+HOUSEHOLD_TRAIN_H5 = "runs/household_train.h5"
+HOUSEHOLD_VAL_H5 = "runs/household_val.h5"
+TRAIN_DATAGEN = (
+    "datagen --gripper franka --objects household-train --no-rescale --grasps-per-view 62 --yaws 0 120 240 --elevations 20 50 --out"
+)
+VAL_DATAGEN = "datagen --gripper franka --objects household-val --no-rescale --grasps-per-view 62 --yaws 0 90 --elevations 45 --out"
+FULL_RECIPE = "--epochs 6 --threads 1 --scheme group --hard-negatives 1.0"
 
 
 @dataclass
@@ -222,6 +231,30 @@ def experiments() -> dict[str, Experiment]:
                 _compare("f5_2", "franka", ["hybrid@w256", "hybrid@w512"], objects=VAL),
             ],  # fmt: skip
             ["f5_2"],
+        ),
+        Experiment(
+            "t5_1_full",
+            "Table 5.1, Ours 512 and the thesis's posed EBM at full scale (the shipped model's data and recipe), household-val",
+            [
+                [*TRAIN_DATAGEN.split(), HOUSEHOLD_TRAIN_H5],
+                [*VAL_DATAGEN.split(), HOUSEHOLD_VAL_H5],
+                *[
+                    [
+                        "train",
+                        "--data",
+                        HOUSEHOLD_TRAIN_H5,
+                        "--eval-data",
+                        HOUSEHOLD_VAL_H5,
+                        *FULL_RECIPE.split(),
+                        *flags,
+                        "--out",
+                        str(ROOT / f"full_{v}"),
+                    ]
+                    for v, flags in (("posed", ["--variant", "posed"]), ("w512", ["--variant", "local", "--encoder-width", "512"]))
+                ],
+                _compare("t5_1_full", "franka", ["hybrid", "hybrid@full_posed", "hybrid@full_w512"], objects=VAL),
+            ],
+            ["t5_1_full"],
         ),
         Experiment(
             "f5_9",
