@@ -41,3 +41,31 @@ def test_only_a_single_view_gets_a_shadow():
     plain = scene_size(None, 0.02)  # no viewpoint: a full or merged cloud, nothing is added
     assert scene_size(cam, 0.0) == plain  # turned off
     assert scene_size(cam, 0.02) > plain
+
+
+def test_neighbours_hide_material_behind_their_seen_surface():
+    """On a cluttered table the other objects are in C as seen; a hand must not reach the target
+    through a neighbour's unseen back either, so C also holds the material just behind their
+    seen surface, as for the object itself."""
+    from tests.io.clutter_scenes import VIEWPOINT, clutter_scene
+
+    boxes = [((0.0, 0.0, 0.05), (0.06, 0.04, 0.10)), ((0.0, 0.12, 0.03), (0.06, 0.06, 0.06))]
+    pts, _ = clutter_scene(boxes)
+    pin = prepare(pts, table="z0", viewpoint=VIEWPOINT, target=(0.0, 0.0, 0.10))
+    assert len(pin.obstacle_points) > 30
+    pb = build_problem(
+        pin, load_gripper("franka"), InitConfig(per_preshape=4, top_down=1), 64, torch.device("cpu"), 0, occlusion_depth=0.02
+    )
+    C = pin.to_cloud(pb.scene_points.numpy().astype(np.float64))
+    c, s = (np.asarray(v) for v in boxes[1])
+    inside = np.all(np.abs(C - c) <= s / 2 - 0.004, axis=1)  # in the cube's body, not on its faces
+    assert inside.sum() > 20
+    # the body 1 cm behind the seen front face (the face towards the sensor, at x = -3 cm) is covered
+    probe = c + np.array([-0.02, 0.0, 0.0])
+    assert np.linalg.norm(C - probe, axis=1).min() < 0.008
+    # and without the occlusion shadow, C is the seen surfaces only
+    bare = build_problem(
+        pin, load_gripper("franka"), InitConfig(per_preshape=4, top_down=1), 64, torch.device("cpu"), 0, occlusion_depth=0.0
+    )
+    C0 = pin.to_cloud(bare.scene_points.numpy().astype(np.float64))
+    assert np.all(np.abs(C0 - c) <= s / 2 - 0.004, axis=1).sum() == 0

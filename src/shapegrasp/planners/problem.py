@@ -252,6 +252,17 @@ def build_problem(
         if planning_input.has_table:
             shadow = shadow[shadow[:, 2] > 0.0]
         C_np = np.concatenate([C_np, shadow])
+        # The neighbours on the table (in C already, as seen) hide material behind their seen
+        # surface just as the object does: without it a hand may reach the object through a
+        # neighbour's unseen back, which no point of C marks.
+        obstacles = getattr(planning_input, "obstacle_points", None)
+        if obstacles is not None and len(obstacles):
+            behind = shadow_points(
+                np.asarray(obstacles, dtype=np.float64), np.asarray(viewpoint, dtype=np.float64), occlusion_depth, planning_input.voxel
+            )
+            if planning_input.has_table:
+                behind = behind[behind[:, 2] > 0.0]
+            C_np = np.concatenate([C_np, behind])
     pool = C_np[C_np[:, 2] > 0.002] if planning_input.has_table else C_np
     if len(pool) == 0:
         pool = C_np
