@@ -53,10 +53,14 @@ def test_neighbours_hide_material_behind_their_seen_surface():
     pts, _ = clutter_scene(boxes)
     pin = prepare(pts, table="z0", viewpoint=VIEWPOINT, target=(0.0, 0.0, 0.10))
     assert len(pin.obstacle_points) > 30
-    pb = build_problem(
-        pin, load_gripper("franka"), InitConfig(per_preshape=4, top_down=1), 64, torch.device("cpu"), 0, occlusion_depth=0.02
-    )
-    C = pin.to_cloud(pb.scene_points.numpy().astype(np.float64))
+
+    def collision_cloud(depth: float) -> np.ndarray:
+        pb = build_problem(
+            pin, load_gripper("franka"), InitConfig(per_preshape=4, top_down=1), 64, torch.device("cpu"), 0, occlusion_depth=depth
+        )
+        return pin.to_cloud(pb.scene_points.numpy().astype(np.float64))
+
+    C = collision_cloud(0.02)
     c, s = (np.asarray(v) for v in boxes[1])
     inside = np.all(np.abs(C - c) <= s / 2 - 0.004, axis=1)  # in the cube's body, not on its faces
     assert inside.sum() > 20
@@ -64,8 +68,5 @@ def test_neighbours_hide_material_behind_their_seen_surface():
     probe = c + np.array([-0.02, 0.0, 0.0])
     assert np.linalg.norm(C - probe, axis=1).min() < 0.008
     # and without the occlusion shadow, C is the seen surfaces only
-    bare = build_problem(
-        pin, load_gripper("franka"), InitConfig(per_preshape=4, top_down=1), 64, torch.device("cpu"), 0, occlusion_depth=0.0
-    )
-    C0 = pin.to_cloud(bare.scene_points.numpy().astype(np.float64))
+    C0 = collision_cloud(0.0)
     assert np.all(np.abs(C0 - c) <= s / 2 - 0.004, axis=1).sum() == 0

@@ -98,14 +98,14 @@ def test_motion_estimate_does_not_spin_a_symmetric_object():
     """A can slid without turning: about its axis nothing constrains the alignment, and the damped
     steps leave it unturned instead of drifting there on the sampling noise."""
     rng = np.random.default_rng(3)
-    a = rng.uniform(0, 2 * np.pi, 900)
-    z = rng.uniform(0.0, 0.12, 900)
-    can = np.c_[0.033 * np.cos(a), 0.033 * np.sin(a), z]
-    can = can[can[:, 0] < 0.01]  # one side, as a single view sees it
-    b = rng.uniform(0, 2 * np.pi, 900)
-    z2 = rng.uniform(0.0, 0.12, 900)
-    again = np.c_[0.033 * np.cos(b), 0.033 * np.sin(b), z2]
-    again = again[again[:, 0] < 0.01] + np.r_[0.01, 0.005, 0.0]  # resampled (another view), slid
+
+    def side_of_can() -> np.ndarray:  # one side, as a single view sees it, sampled afresh
+        a, z = rng.uniform(0, 2 * np.pi, 900), rng.uniform(0.0, 0.12, 900)
+        pts = np.c_[0.033 * np.cos(a), 0.033 * np.sin(a), z]
+        return pts[pts[:, 0] < 0.01]
+
+    can = side_of_can()
+    again = side_of_can() + np.r_[0.01, 0.005, 0.0]  # another view, slid
     m = estimate_motion(can, again)
     assert m.angle_deg < 1.5  # undamped Gauss-Newton steps: 2.0° after all 20 iterations
     assert abs(m.translation - np.hypot(0.01, 0.005)) < 2e-3

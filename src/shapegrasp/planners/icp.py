@@ -145,9 +145,7 @@ class SGDLoop:
         )
 
 
-def run_sgd(
-    pb: Problem, theta: Tensor, loop: SGDLoop, history: History | None = None, free_seen: list | None = None
-) -> tuple[Tensor, Tensor]:
+def run_sgd(pb: Problem, theta: Tensor, loop: SGDLoop, history: History | None = None, return_free_seen: bool = False):
     """Iterations ``loop.start .. loop.start + loop.iterations - 1`` of batched SGD-ICP.
 
     A particle whose relative loss change ρ falls to ``loop.tol`` while free of collisions is
@@ -157,12 +155,11 @@ def run_sgd(
     of collisions is kept: a particle that ends oscillating at an object's surface still offers
     the free pose it had an iteration earlier.
 
-    ``free_seen``: a list that receives the ``(J,)`` mask of the particles the in-loop test
-    found free at least once (the others collided at every iteration and end colliding).
-
     Returns:
         the candidate θ of each particle (its final iterate, or its last collision-free one when
-        the final one collides) and the converged mask.
+        the final one collides) and the converged mask; with ``return_free_seen`` also the
+        ``(J,)`` mask of the particles the in-loop test found free at least once (the others
+        collided at every iteration and end colliding).
     """
     J = theta.shape[0]
     converged = torch.zeros(J, dtype=torch.bool, device=theta.device)
@@ -185,6 +182,5 @@ def run_sgd(
             history.colliding.append(int(step.colliding.sum()))
             history.converged.append(int(converged.sum()))
     use_free = step.colliding & had_free
-    if free_seen is not None:
-        free_seen.append(had_free)
-    return torch.where(use_free[:, None], last_free, theta), converged
+    theta = torch.where(use_free[:, None], last_free, theta)
+    return (theta, converged, had_free) if return_free_seen else (theta, converged)

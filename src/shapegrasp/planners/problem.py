@@ -242,27 +242,19 @@ def build_problem(
         normals = object_normals_of(R_np, viewpoint, com_np)
     shadow = None
     if occlusion_depth > 0 and viewpoint is not None:
-        shadow = shadow_points(
-            R_np,
-            np.asarray(viewpoint, dtype=np.float64),
-            occlusion_depth,
-            planning_input.voxel,
-            normals=normals if occlusion_along == "normal" else None,
-        )
-        if planning_input.has_table:
-            shadow = shadow[shadow[:, 2] > 0.0]
+
+        def behind(points: np.ndarray, along: np.ndarray | None = None) -> np.ndarray:
+            s = shadow_points(points, np.asarray(viewpoint, dtype=np.float64), occlusion_depth, planning_input.voxel, normals=along)
+            return s[s[:, 2] > 0.0] if planning_input.has_table else s
+
+        shadow = behind(R_np, normals if occlusion_along == "normal" else None)
         C_np = np.concatenate([C_np, shadow])
         # The neighbours on the table (in C already, as seen) hide material behind their seen
         # surface just as the object does: without it a hand may reach the object through a
         # neighbour's unseen back, which no point of C marks.
         obstacles = getattr(planning_input, "obstacle_points", None)
         if obstacles is not None and len(obstacles):
-            behind = shadow_points(
-                np.asarray(obstacles, dtype=np.float64), np.asarray(viewpoint, dtype=np.float64), occlusion_depth, planning_input.voxel
-            )
-            if planning_input.has_table:
-                behind = behind[behind[:, 2] > 0.0]
-            C_np = np.concatenate([C_np, behind])
+            C_np = np.concatenate([C_np, behind(np.asarray(obstacles, dtype=np.float64))])
     pool = C_np[C_np[:, 2] > 0.002] if planning_input.has_table else C_np
     if len(pool) == 0:
         pool = C_np

@@ -255,8 +255,7 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
     hist = History()
     theta = pb.theta0
     loop = SGDLoop.of(cfg, w.sgd_iterations, 0, lambda k: 1.0)
-    free_seen: list = []
-    theta, converged = run_sgd(pb, theta, loop, hist, free_seen=free_seen)
+    theta, converged, refined = run_sgd(pb, theta, loop, hist, return_free_seen=True)
     info.update(used=True, particles=int(pb.J), sgd_iterations=int(w.sgd_iterations))
     if w.keep_previous:
         # the moved previous particles compete beside their refined versions: on a still object the
@@ -265,15 +264,14 @@ def plan_warm(method: str, planning_input, gripper, cfg, device: torch.device, s
         # A particle that collided at every iteration after its start returns that start: it is
         # its previous self already (a third to a half of them on household-val views), and is
         # not ranked twice.
-        moved = ~(theta == pb.theta0).all(dim=1)
-        # A refined particle that the in-loop test found in collision at every iteration is no
-        # candidate (on household-val views not one of them passed the exact test); its
-        # previous self, tested once at the start, stays.
-        refined = free_seen[0]
-        theta = torch.cat([theta[refined], pb.theta0[moved]])
-        converged = torch.cat([converged[refined], torch.zeros_like(converged[moved])])
-        pb.preshape = torch.cat([pb.preshape[refined], pb.preshape[moved]])
-        info["previous_kept"] = int(moved.sum())
+        changed = ~(theta == pb.theta0).all(dim=1)
+        # A refined particle that the in-loop test found in collision at every iteration
+        # (``refined`` False) is no candidate (on household-val views not one of them passed the
+        # exact test); its previous self, tested once at the start, stays.
+        theta = torch.cat([theta[refined], pb.theta0[changed]])
+        converged = torch.cat([converged[refined], torch.zeros_like(converged[changed])])
+        pb.preshape = torch.cat([pb.preshape[refined], pb.preshape[changed]])
+        info["previous_kept"] = int(changed.sum())
         info["refined_kept"] = int(refined.sum())
     timer.lap("optimise")
     # a few grasps wanted: test a few candidates at a time; many: the usual chunks (fewer calls)
