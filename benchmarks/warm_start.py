@@ -8,7 +8,8 @@ over the table — slid by 1, 2 or 3 cm in a random direction and turned by 5, 1
 not moved at all) — and seen again by the same, fixed camera. On that second view AS-ICP plans
 from scratch and from the first plan's particles (``warm_start``), each top-1 grasp is executed
 in the harness from the moved object, and both are timed (the plan call alone, in this process,
-after a warm-up). Reports top-1 success and p50/p90 latency per motion.
+after a warm-up; each warm update ``--repeat`` times and the median kept, as elsewhere in
+BENCHMARKS.md, a plan from scratch once). Reports top-1 success and p50/p90 latency per motion.
 """
 
 from __future__ import annotations
@@ -44,6 +45,12 @@ def main(argv=None) -> int:
         "--keep-previous", default=None, action=argparse.BooleanOptionalAction, help="warm.keep_previous (default: the config's)"
     )
     ap.add_argument("--roll-candidates", type=int, default=None, help="warm.roll_candidates (default: the config's)")
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=3,
+        help="time each warm update this many times and keep the median (default 3; the plan is the first call's)",
+    )
     ap.add_argument("--out", default="runs/warm_start.json")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -105,8 +112,12 @@ def main(argv=None) -> int:
                 except ShapegraspError as e:
                     row[kind] = {"time": time.perf_counter() - t0, "success": False, "failure": f"planner error: {e}"}
                     continue
-                dt = time.perf_counter() - t0
-                out = {"time": dt, "grasps": len(res.grasps)}
+                times = [time.perf_counter() - t0]
+                for _ in range(args.repeat - 1 if warm is not None else 0):  # the same call again: seeded, so the same plan
+                    t0 = time.perf_counter()
+                    plan(inp2, gripper, method="as-icp", config=config, seed=args.seed + 1, warm_start=warm)
+                    times.append(time.perf_counter() - t0)
+                out = {"time": statistics.median(times), "first_time": times[0], "grasps": len(res.grasps)}
                 if kind == "warm":
                     out["warm_start"] = res.stats.get("warm_start")
                 if res.best is None:
@@ -137,6 +148,7 @@ def main(argv=None) -> int:
         "platform": platform.platform(),
         "processor": platform.processor(),
         "threads": args.threads,
+        "repeat": args.repeat,
         "python": sys.version.split()[0],
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -152,7 +164,11 @@ def main(argv=None) -> int:
     if errors:
         print(f"{len(errors)} object(s) without a first plan: " + "; ".join(f"{r['object']}: {r['error']}" for r in errors))
     allw = [r["warm"]["time"] for r in rows if "warm" in r]
-    print(f"warm start over all motions: p50 {1000 * statistics.median(allw):.0f} ms, p90 {1000 * _pct(allw, 90):.0f} ms; wrote {args.out}")
+    once = [r["warm"]["first_time"] for r in rows if "warm" in r and "first_time" in r["warm"]]
+    print(
+        f"warm start over all motions (median of {args.repeat} calls each): p50 {1000 * statistics.median(allw):.0f} ms, "
+        f"p90 {1000 * _pct(allw, 90):.0f} ms; first calls alone p50 {1000 * _pct(once, 50):.0f} ms, p90 {1000 * _pct(once, 90):.0f} ms; wrote {args.out}"
+    )
     return 0
 
 

@@ -73,12 +73,47 @@ def test_approach_test_equals_testing_every_distance(problem, margin):
     ref = torch.ones(th.shape[0], dtype=torch.bool)
     for d in distances:
         th_d = torch.cat([th[:, :3] - d * approach, th[:, 3:]], dim=-1)
-        ref &= (clearance(pb, th_d, pre) >= margin) & (hand_min_z(pb, th_d, pre) >= 0)
+        ref &= (clearance(pb, th_d, pre, margin=margin) >= margin) & (hand_min_z(pb, th_d, pre) >= 0)
     got = approach_free(pb, th, pre, distances, margin)
     assert torch.equal(got, ref)
     if margin < 1.0:
         assert 0 < int(ref.sum()) < th.shape[0]  # both verdicts occur
         assert not bool(ref[-len(away) :].all())
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.003])
+def test_points_below_the_table_do_not_change_the_exact_test(problem, margin):
+    """The exact test leaves out the points of C more than ``margin`` below the table plane: for
+    hands that the plane test keeps above the table, reading all of C gives the same verdict."""
+    from dataclasses import replace
+
+    from shapegrasp.planners.problem import Problem
+    from shapegrasp.planners.select import grasp_free
+
+    # the sensor's noise on the table: its points spread 2 mm about the plane
+    C = problem.scene_points.clone()
+    table = C[:, 2] < 0.003
+    C[table, 2] += 0.002 * torch.randn(int(table.sum()), generator=torch.Generator().manual_seed(0), dtype=C.dtype)
+    pb = replace(problem, scene_points=C)
+    below = C[:, 2] < -margin
+    assert int(below.sum()) > 0 and len(pb.exact_points(margin)) == len(C) - int(below.sum())
+    th = _poses(pb, 0.05, seed=3)
+    th[:, 2] = th[:, 2].clamp_min(0.02)  # some hands down at the table, some above the box
+    pre = pb.preshape
+    c_new, ok_new = grasp_free(pb, th, pre, margin=margin)
+    full = Problem.exact_points
+    try:
+        Problem.exact_points = lambda self, m=0.0: self.scene_points  # every point of C, as before
+        c_all, ok_all = grasp_free(pb, th, pre, margin=margin)
+    finally:
+        Problem.exact_points = full
+    assert torch.equal(ok_new, ok_all)
+    assert 0 < int(ok_all.sum()) < len(th)  # both verdicts occur
+    # the clearance reported for an accepted hand: the same, or larger where a point below the
+    # table read its grid's border (the grid ends ~2 cm from the hand) instead of its distance
+    assert bool((c_new[ok_all] >= c_all[ok_all]).all())
+    near = ok_all & (c_new < 0.015)  # hands near the object or the table: the clearance itself
+    assert int(near.sum()) > 10 and torch.allclose(c_new[near], c_all[near])
 
 
 def test_contacts_match_a_direct_count(problem):

@@ -26,7 +26,7 @@ def estimate_normals(
     _, idx = cKDTree(pts).query(pts, k=k, workers=-1)  # (N, k)
     nb = pts[idx]  # (N, k, 3)
     nb = nb - nb.mean(axis=1, keepdims=True)
-    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))  # ascending eigenvalues
+    _, vecs = np.linalg.eigh(np.matmul(nb.transpose(0, 2, 1), nb))  # scatter matrices; ascending eigenvalues
     n = vecs[:, :, 0]  # (N, 3) direction of least spread
     c = pts.mean(axis=0) if centroid is None else np.asarray(centroid, dtype=np.float64)
     sign = np.sign(((pts - c) * n).sum(axis=1))

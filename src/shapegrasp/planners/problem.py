@@ -85,6 +85,21 @@ class Problem:
             self.__dict__["_normals"] = torch.as_tensor(n, dtype=self.dtype, device=self.device)
         return self.__dict__["_normals"]
 
+    def exact_points(self, margin: float = 0.0) -> Tensor:
+        """The points of C that the exact collision tests read for a clearance of ``margin``, m.
+
+        With a table, those tests also keep the whole hand above the table plane (z = 0), so a
+        point of C more than ``margin`` below it (the sensor's noise on the table, an eighth of C
+        on household views) is farther than ``margin`` from any hand they accept and cannot change
+        their answer: it is left out. Without a table: all of C.
+        """
+        cache = self.__dict__.setdefault("_exact_points", {})
+        key = float(margin)
+        if key not in cache:
+            C = self.scene_points
+            cache[key] = C[C[:, 2] >= -max(key, 0.0)] if self.has_table else C
+        return cache[key]
+
     def inner_surface(self) -> tuple[Tensor, Tensor]:
         """Each particle's matched inner surface and its weights, ``(J, Ns, 3)`` and ``(J, Ns)``
         (gathered once per preshape assignment, not every iteration)."""
@@ -199,6 +214,8 @@ def build_problem(
     occluded_weight: float = 1.0,
     occlusion_along: str = "ray",
     normals: np.ndarray | None = None,
+    field_margin: float = 0.04,
+    particles: tuple[Tensor, Tensor] | None = None,
 ) -> Problem:
     """Move the inputs to ``device`` and set up the particles.
 
@@ -209,6 +226,12 @@ def build_problem(
     ``standoff`` (m) moves the matched copy of S out along its normals, so that matching it onto
     the object leaves that much room between the real surfaces; the collision test, which only
     ever sees the hand's true SDF, then stops flagging poses that merely touch the object.
+
+    ``particles``: given TCP-frame poses ``(K, 7)`` in the planning frame and their preshape
+    indices ``(K,)`` instead of the initial poses of ``init`` (``n`` is then 0).
+
+    ``field_margin`` (m): how far the object's closest-point grid reaches beyond the cloud's
+    bounding box (queries beyond read its border).
 
     ``occlusion_depth`` (m): with a known viewpoint, every object point also stands for material
     up to this far behind it along its camera ray (:func:`shadow_points`), which the collision
@@ -232,7 +255,7 @@ def build_problem(
     precond = 3.0 / (8.0 * rho2)
     hand_radius = torch.where(gt.G_w > 0, G_tcp.norm(dim=-1), torch.zeros_like(gt.G_w)).max(1).values
 
-    field = ObjectField.build(R_np, device, dtype)
+    field = ObjectField.build(R_np, device, dtype, margin=field_margin)
     obj_radius = float(np.linalg.norm(R_np - com_np, axis=1).max())
     # In-loop collision points: with a table, the plane itself is tested analytically against
     # the hand's extreme points, so the points above it are enough. Each iteration draws a fresh
@@ -262,12 +285,17 @@ def build_problem(
     facing = facing_direction(init, getattr(planning_input, "viewpoint", None), com_np)
     radius = obj_radius + init.clearance
     surface = None if normals is None else (torch.as_tensor(R_np), torch.as_tensor(normals))
-    theta_n = initial_tcp_poses(
-        init, com.cpu().to(torch.float64), radius, facing, tcp.cpu().to(torch.float64), gen, surface, torch.as_tensor(R_np)
-    )
-    n = theta_n.shape[0]
-    theta0 = theta_n.to(device=device, dtype=dtype).repeat(P, 1)  # (P * n, 7), preshape-major
-    preshape = torch.arange(P, device=device).repeat_interleave(n)
+    if particles is None:
+        theta_n = initial_tcp_poses(
+            init, com.cpu().to(torch.float64), radius, facing, tcp.cpu().to(torch.float64), gen, surface, torch.as_tensor(R_np)
+        )
+        n = theta_n.shape[0]
+        theta0 = theta_n.to(device=device, dtype=dtype).repeat(P, 1)  # (P * n, 7), preshape-major
+        preshape = torch.arange(P, device=device).repeat_interleave(n)
+    else:
+        n = 0
+        theta0 = torch.as_tensor(particles[0]).to(device=device, dtype=dtype)
+        preshape = torch.as_tensor(np.asarray(particles[1]), device=device, dtype=torch.long)
     pb = Problem(
         gripper=gripper,
         P=P,
@@ -309,7 +337,16 @@ def build_problem(
     return pb
 
 
-def problem_for(planning_input, gripper: Gripper, cfg, device: torch.device, seed: int, normals: np.ndarray | None = None) -> Problem:
+def problem_for(
+    planning_input,
+    gripper: Gripper,
+    cfg,
+    device: torch.device,
+    seed: int,
+    normals: np.ndarray | None = None,
+    field_margin: float = 0.04,
+    particles: tuple[Tensor, Tensor] | None = None,
+) -> Problem:
     """:func:`build_problem` with the options of a planner config (SGD-ICP, AS-ICP, hybrid)."""
     return build_problem(
         planning_input,
@@ -326,7 +363,12 @@ def problem_for(planning_input, gripper: Gripper, cfg, device: torch.device, see
         occluded_weight=getattr(cfg, "occluded_weight", 1.0),
         occlusion_along=getattr(cfg, "occlusion_along", "ray"),
         normals=normals,
+        field_margin=field_margin,
+        particles=particles,
     )
+
+
+GIVEN_FIELD_MARGIN = 0.02  # m: the closest-point grid of a problem whose particles are given (they start at the surface)
 
 
 def problem_with_particles(
@@ -334,12 +376,14 @@ def problem_with_particles(
 ) -> Problem:
     """:func:`problem_for` whose particles are given: TCP-frame poses ``theta (K, 7)`` in the
     planning frame with their preshape indices ``(K,)``, any mix of preshapes (warm starts, refined
-    grasps). ``n`` is 0: the particles are not in equal blocks per preshape, so no Stein phase."""
+    grasps). ``n`` is 0: the particles are not in equal blocks per preshape, so no Stein phase.
+
+    The particles start at the object's surface, not 10-20 cm out as a plan's initial poses do,
+    so the closest-point grid reaches 2 cm beyond the cloud instead of 4 (a distance transform
+    of half the cells: 2-3 ms less per warm-start update)."""
     from dataclasses import replace
 
-    lean = replace(cfg, init=replace(cfg.init, method="fibonacci", per_preshape=1, top_down=0, surface=0))  # no initial poses to sample
-    pb = problem_for(planning_input, gripper, lean, device, seed, normals=normals)
-    pb.theta0 = torch.as_tensor(theta).to(device=device, dtype=pb.dtype)
-    pb.preshape = torch.as_tensor(np.asarray(preshape), device=device, dtype=torch.long)
-    pb.n = 0
-    return pb
+    lean = replace(cfg, init=replace(cfg.init, surface=0))  # no normals wanted for initial poses
+    return problem_for(
+        planning_input, gripper, lean, device, seed, normals=normals, field_margin=GIVEN_FIELD_MARGIN, particles=(theta, preshape)
+    )

@@ -38,11 +38,13 @@ class Evaluation:
     contacts: object | None = None  # the GraspContacts of every particle at its final pose (None: not computed)
 
 
-def clearance(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int = 64) -> Tensor:
-    """Smallest SDF value over all of C for each particle (m)."""
+def clearance(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int = 64, margin: float = 0.0) -> Tensor:
+    """Smallest SDF value over C for each particle (m), for a hand that is also kept above the
+    table: the points of C the table test already keeps ``margin`` away are not read
+    (:meth:`~shapegrasp.planners.problem.Problem.exact_points`)."""
     J = theta.shape[0]
     out = torch.empty(J, dtype=theta.dtype, device=theta.device)
-    C = pb.scene_points
+    C = pb.exact_points(margin)
     for s in range(0, J, chunk):
         th = theta[s : s + chunk]
         pre = preshape[s : s + chunk]
@@ -68,9 +70,13 @@ def matching_metrics(
     pre = pb.preshape if preshape is None else preshape
     w = pb.S_w[pre]
     Sw = transform(theta, pb.S_true_tcp[pre])  # (J, Ns, 3)
-    tree = cKDTree(pb.object_points.detach().cpu().numpy().astype(np.float64))
-    d, _ = tree.query(Sw.detach().cpu().numpy().reshape(-1, 3).astype(np.float64), workers=-1)
-    d2 = torch.as_tensor(d.reshape(Sw.shape[:2]) ** 2, dtype=theta.dtype, device=theta.device)
+    # an unbalanced tree with larger leaves: built as fast, and queried about 15 % faster for the
+    # hand-sized clouds of a plan (the distances are exact either way)
+    tree = cKDTree(pb.object_points.detach().cpu().numpy().astype(np.float64), leafsize=32, balanced_tree=False, compact_nodes=False)
+    real = w > 0  # the padding of preshapes with fewer points of S weighs nothing: not searched
+    d, _ = tree.query(Sw[real].detach().cpu().numpy().astype(np.float64), workers=-1)
+    d2 = torch.zeros(w.shape, dtype=theta.dtype, device=theta.device)
+    d2[real] = torch.as_tensor(d**2, dtype=theta.dtype, device=theta.device)
     matching_error = (d2 * w).sum(1) / w.sum(1)
     com_distance = (theta[:, :3] - pb.com).norm(dim=-1)
     return matching_error, com_distance, w_com * com_distance**2 + w_ct * matching_error
@@ -119,9 +125,9 @@ def approach_free(pb: Problem, theta: Tensor, preshape: Tensor, distances: list[
         approach = Q.to_rotmat(theta[:, 3:])[:, :, 2]
         for d in distances:
             th_d = torch.cat([theta[:, :3] - d * approach, theta[:, 3:]], dim=-1)
-            ok &= clearance(pb, th_d, preshape) >= margin
+            ok &= clearance(pb, th_d, preshape, margin=margin) >= margin
         return ok & _approach_above_table(pb, theta, preshape, distances)
-    C = pb.scene_points
+    C = pb.exact_points(margin)
     nx, ny, nz = sdf.spec.shape
     shift = [d / sdf.spec.voxel for d in distances]  # cells along +z
     idx = sdf.indexer(theta.dtype)
@@ -277,7 +283,7 @@ def advance_along_approach(
             break
         d = k * step
         th = torch.cat([theta[idx, :3] + d * approach[idx], theta[idx, 3:]], dim=-1)
-        ok = clearance(pb, th, preshape[idx]) >= margin
+        ok = clearance(pb, th, preshape[idx], margin=margin) >= margin
         if pb.has_table:
             ok = ok & (hand_min_z(pb, th, preshape[idx]) >= table_clearance)
         alive[idx] = ok
