@@ -143,3 +143,24 @@ def test_warm_start_mistakes_are_config_errors(sim_gripper, box_input, first):
     assert base.particles is None
     with pytest.raises(ConfigError, match="carries no particles"):
         plan(box_input, sim_gripper("franka"), method="as-icp", seed=0, warm_start=base)
+
+
+def test_a_problem_with_given_particles_starts_from_them(sim_gripper, box_input):
+    """Given particles are the problem's particles (no initial poses), any mix of preshapes; the
+    closest-point grid reaches 2 cm beyond the cloud instead of a plan's 4 cm, and agrees with it
+    near the object."""
+    import torch
+
+    from shapegrasp.planners.config import ASICPConfig
+    from shapegrasp.planners.problem import problem_for, problem_with_particles
+
+    g, cfg, dev = sim_gripper("franka"), ASICPConfig(), torch.device("cpu")
+    full = problem_for(box_input, g, cfg, dev, 0)
+    theta = full.theta0[::37].clone()
+    pre = full.preshape[::37].flip(0).clone()  # preshapes in no particular order
+    pb = problem_with_particles(box_input, g, cfg, dev, 0, theta, pre.numpy())
+    assert pb.n == 0 and pb.J == len(theta)
+    assert torch.equal(pb.theta0, theta) and torch.equal(pb.preshape, pre)
+    assert pb.field.index.numel() < 0.7 * full.field.index.numel()
+    near = pb.object_points + 0.01 * torch.randn(pb.object_points.shape, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(pb.field.nearest(near), full.field.nearest(near))

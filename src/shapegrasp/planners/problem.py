@@ -89,7 +89,7 @@ class Problem:
         """The points of C that the exact collision tests read for a clearance of ``margin``, m.
 
         With a table, those tests also keep the whole hand above the table plane (z = 0), so a
-        point of C more than ``margin`` below it (the sensor's noise on the table, an eighth of C
+        point of C more than ``margin`` below it (the sensor's noise on the table, 4-15 % of C
         on household views) is farther than ``margin`` from any hand they accept and cannot change
         their answer: it is left out. Without a table: all of C.
         """
