@@ -33,6 +33,7 @@ from shapegrasp.geometry import quaternion as Q
 from shapegrasp.geometry.grid import GridSpec
 
 __all__ = [
+    "FIELD_MARGIN",
     "ObjectField",
     "StackedField",
     "transform",
@@ -85,6 +86,9 @@ class _Indexer:
         return flat.long()
 
 
+FIELD_MARGIN = 0.04  # m: how far the closest-point grid reaches beyond the cloud's bounding box
+
+
 @dataclass
 class ObjectField:
     """Approximate closest point of the object cloud R for any query point.
@@ -104,7 +108,9 @@ class ObjectField:
         self._cell_points = self.points[self.index]  # (C, 3): the closest point of every cell, one gather per query
 
     @staticmethod
-    def build(points: np.ndarray, device: torch.device, dtype: torch.dtype, voxel: float = 0.004, margin: float = 0.04) -> "ObjectField":
+    def build(
+        points: np.ndarray, device: torch.device, dtype: torch.dtype, voxel: float = 0.004, margin: float = FIELD_MARGIN
+    ) -> "ObjectField":
         lo, hi = points.min(0), points.max(0)
         g = _EDTGrid(points, GridSpec.around(lo, hi, voxel, margin))
         return ObjectField(

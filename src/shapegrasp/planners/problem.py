@@ -18,7 +18,7 @@ from shapegrasp.geometry import quaternion as Q
 from shapegrasp.geometry import sampling
 from shapegrasp.grippers.gripper import Gripper
 from shapegrasp.planners.config import InitConfig
-from shapegrasp.planners.matching import ObjectField, StackedField
+from shapegrasp.planners.matching import FIELD_MARGIN, ObjectField, StackedField
 
 __all__ = ["Problem", "build_problem", "problem_for", "problem_with_particles", "initial_tcp_poses", "facing_direction", "shadow_points"]
 
@@ -214,7 +214,7 @@ def build_problem(
     occluded_weight: float = 1.0,
     occlusion_along: str = "ray",
     normals: np.ndarray | None = None,
-    field_margin: float = 0.04,
+    field_margin: float = FIELD_MARGIN,
     particles: tuple[Tensor, Tensor] | None = None,
 ) -> Problem:
     """Move the inputs to ``device`` and set up the particles.
@@ -261,7 +261,8 @@ def build_problem(
     # the hand's extreme points, so the points above it are enough. Each iteration draws a fresh
     # subset (a mini-batch for the collision test); the final check uses all of C.
     viewpoint = getattr(planning_input, "viewpoint", None)
-    if normals is None and (init.surface > 0 or (occlusion_along == "normal" and viewpoint is not None)):
+    anchored = particles is None and init.surface > 0  # initial poses on the surface need its normals
+    if normals is None and (anchored or (occlusion_along == "normal" and viewpoint is not None)):
         normals = object_normals_of(R_np, viewpoint, com_np)
     shadow = None
     if occlusion_depth > 0 and viewpoint is not None:
@@ -344,7 +345,7 @@ def problem_for(
     device: torch.device,
     seed: int,
     normals: np.ndarray | None = None,
-    field_margin: float = 0.04,
+    field_margin: float = FIELD_MARGIN,
     particles: tuple[Tensor, Tensor] | None = None,
 ) -> Problem:
     """:func:`build_problem` with the options of a planner config (SGD-ICP, AS-ICP, hybrid)."""
@@ -381,9 +382,6 @@ def problem_with_particles(
     The particles start at the object's surface, not 10-20 cm out as a plan's initial poses do,
     so the closest-point grid reaches 2 cm beyond the cloud instead of 4 (a distance transform
     of half the cells: 2-3 ms less per warm-start update)."""
-    from dataclasses import replace
-
-    lean = replace(cfg, init=replace(cfg.init, surface=0))  # no normals wanted for initial poses
     return problem_for(
-        planning_input, gripper, lean, device, seed, normals=normals, field_margin=GIVEN_FIELD_MARGIN, particles=(theta, preshape)
+        planning_input, gripper, cfg, device, seed, normals=normals, field_margin=GIVEN_FIELD_MARGIN, particles=(theta, preshape)
     )
