@@ -50,11 +50,13 @@ def test_lookup_frames_reads_the_cells_of_the_transformed_points(problem):
 
 
 @pytest.mark.parametrize("margin", [0.0, 0.002, 1.0])
-def test_approach_test_equals_testing_every_distance(problem, margin):
-    """Reading only the points that can enter the hand's grid gives the same verdict as reading
-    all of C at each approach distance (margin 1 m is above the grid's border: the full path)."""
+@pytest.mark.parametrize("distances", [[0.03, 0.06, 0.09, 0.12, 0.15], [0.0111, 0.0473, 0.0936]], ids=["whole-cells", "between-cells"])
+def test_approach_test_equals_testing_every_distance(problem, margin, distances):
+    """Reading only the points that can enter the hand's grid, and those only where the swept
+    field does not clear them, gives the same verdict as reading all of C at each approach
+    distance (margin 1 m is above the grid's border: the full path)."""
     from shapegrasp.planners.icp import hand_min_z
-    from shapegrasp.planners.select import approach_free, clearance
+    from shapegrasp.planners.select import _clearance_everywhere, approach_free
 
     pb = problem
     th = _poses(pb, 0.15, seed=1)  # many are free at the grasp and blocked on the way in
@@ -68,17 +70,55 @@ def test_approach_test_equals_testing_every_distance(problem, margin):
             away.append(torch.cat([pb.com + s * a + torch.tensor([0.0, 0.0, dz], dtype=th.dtype), q]))
     th = torch.cat([th, torch.stack(away)])
     pre = torch.cat([pb.preshape, torch.zeros(len(away), dtype=pb.preshape.dtype)])
-    distances = [0.03, 0.06, 0.09, 0.12, 0.15]
     approach = Q.to_rotmat(th[:, 3:])[:, :, 2]
     ref = torch.ones(th.shape[0], dtype=torch.bool)
     for d in distances:
         th_d = torch.cat([th[:, :3] - d * approach, th[:, 3:]], dim=-1)
-        ref &= (clearance(pb, th_d, pre, margin=margin) >= margin) & (hand_min_z(pb, th_d, pre) >= 0)
+        ref &= (_clearance_everywhere(pb, th_d, pre, 64, margin) >= margin) & (hand_min_z(pb, th_d, pre) >= 0)
     got = approach_free(pb, th, pre, distances, margin)
     assert torch.equal(got, ref)
     if margin < 1.0:
         assert 0 < int(ref.sum()) < th.shape[0]  # both verdicts occur
         assert not bool(ref[-len(away) :].all())
+
+
+def test_clearance_reads_the_grid_up_to_its_reach(problem):
+    """Reading only the points of C inside the hand's grid gives the clearance of reading all of
+    them wherever it is below the grid's reach (the border), and the reach elsewhere."""
+    from shapegrasp.planners.select import _clearance_everywhere, clearance, swept_clearance
+
+    pb = problem
+    th = _poses(pb, 0.08, seed=2)
+    full = _clearance_everywhere(pb, th, pb.preshape, 64, 0.0)
+    reach = pb.sdf.border_min()
+    assert bool((full < 0).any()) and bool(((full >= 0) & (full < reach)).any()) and bool((full >= reach).any())
+    assert torch.equal(clearance(pb, th, pb.preshape), torch.clamp(full, max=reach))
+    c, along = swept_clearance(pb, th, pb.preshape, [0.03, 0.06], 0.0)
+    assert torch.equal(c, torch.clamp(full, max=reach))
+    assert not bool(along[full < 0].any())  # a hand in collision at the grasp is not tested further
+    # a margin beyond the grid's reach reads everything
+    assert torch.equal(clearance(pb, th, pb.preshape, margin=1.0), _clearance_everywhere(pb, th, pb.preshape, 64, 1.0))
+
+
+def test_swept_field_bounds_the_grid_at_every_shift(problem):
+    """Each cell of the swept field is the smallest nearest-cell value the approach's shifts read
+    from it (clamped as a lookup clamps), and ``step`` bounds the change between z-neighbours."""
+    sdf = problem.sdf
+    nx, ny, nz = sdf.spec.shape
+    V = sdf.values.view(-1, nz, ny, nx)
+    shifts = (5, 10, 30)
+    sw = sdf.swept(shifts)
+    assert sdf.swept(shifts) is sw  # memoised
+    W = sw.values.view(V.shape[0], -1, ny, nx)
+    assert W.shape[1] == nz + sw.below and sw.below == max(shifts) + 2
+    gen = torch.Generator().manual_seed(0)
+    p = torch.randint(0, V.shape[0], (500,), generator=gen)
+    x, y = torch.randint(0, nx, (500,), generator=gen), torch.randint(0, ny, (500,), generator=gen)
+    z = torch.randint(-sw.below, nz, (500,), generator=gen)
+    ref = torch.stack([V[p, (z + s).clamp(0, nz - 1), y, x] for s in shifts]).amin(0)
+    assert torch.equal(W[p, z + sw.below, y, x], ref)
+    assert float((V[:, 1:] - V[:, :-1]).abs().max()) <= sw.step
+    assert 0 < sw.step < 2 * sdf.spec.voxel  # a distance field: about one cell's width per cell
 
 
 @pytest.mark.parametrize("margin", [0.0, 0.003])

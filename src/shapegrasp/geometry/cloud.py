@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["voxel_downsample", "crop_box", "farthest_point_indices"]
+__all__ = ["voxel_downsample", "crop_box", "farthest_point_indices", "query_workers"]
+
+PARALLEL_QUERY_WORK = 32768  # neighbours sought (queries x k) from which a k-d tree query runs on every core
 
 
 def voxel_downsample(points: np.ndarray, voxel: float, normals: np.ndarray | None = None, return_inverse: bool = False):
@@ -68,3 +70,13 @@ def farthest_point_indices(points: np.ndarray, k: int, start: int = 0) -> np.nda
         chosen[i] = int(np.argmax(d))
         d = np.minimum(d, np.linalg.norm(points - points[chosen[i]], axis=1))
     return np.sort(chosen)
+
+
+def query_workers(queries: int, k: int = 1) -> int:
+    """``workers`` for a scipy k-d tree query of ``queries`` points and ``k`` neighbours each: one
+    thread for the small queries of a plan, every core from ``PARALLEL_QUERY_WORK`` neighbours on.
+    Each parallel query starts its threads afresh, and between torch operations torch's own
+    threads keep the other core busy for a while: measured on two cores, a warm update's queries
+    (13k points, and normals of 1-3k points) ran faster on one thread, large ones on both.
+    """
+    return 1 if queries * k < PARALLEL_QUERY_WORK else -1

@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from shapegrasp.geometry.cloud import query_workers
+
 __all__ = ["estimate_normals"]
 
 
@@ -23,7 +25,7 @@ def estimate_normals(
     """
     pts = np.asarray(points, dtype=np.float64)
     k = int(min(max(k, 3), len(pts)))
-    _, idx = cKDTree(pts).query(pts, k=k, workers=-1)  # (N, k)
+    _, idx = cKDTree(pts).query(pts, k=k, workers=query_workers(len(pts), k))  # (N, k)
     nb = pts[idx]  # (N, k, 3)
     nb = nb - nb.mean(axis=1, keepdims=True)
     _, vecs = np.linalg.eigh(np.matmul(nb.transpose(0, 2, 1), nb))  # scatter matrices; ascending eigenvalues

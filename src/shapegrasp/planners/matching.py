@@ -36,6 +36,7 @@ __all__ = [
     "FIELD_MARGIN",
     "ObjectField",
     "StackedField",
+    "SweptField",
     "transform",
     "shared_points_local",
     "quat_grad_from_moment",
@@ -129,6 +130,21 @@ class ObjectField:
 
 
 @dataclass
+class SweptField:
+    """Lower bounds of a :class:`StackedField` along an approach: cell ``(x, y, z)``, for ``z``
+    from ``-below`` up (points behind the grid that the approach brings into it), holds the
+    smallest nearest-cell value at ``(x, y, z + s)`` over the shifts ``s`` (clamped to the grid, as
+    a lookup is). A lookup of the shifted point itself may round to the z-neighbour of that cell,
+    which differs by at most ``step``: a point whose bound is ``≥ m + step`` reads ``≥ m`` at
+    every shift."""
+
+    values: Tensor  # (P * cells,) stacked like the grids, z starting at -below
+    below: int  # cells the grids are extended by below z = 0
+    cells: int  # cells per preshape
+    step: float  # largest change between z-neighbouring cells of the grids
+
+
+@dataclass
 class StackedField:
     """Per-preshape grids (SDF values or nearest-S indices) stacked along one flat axis.
 
@@ -198,6 +214,23 @@ class StackedField:
             faces = [v[:, 0], v[:, -1], v[:, :, 0], v[:, :, -1], v[:, :, :, 0], v[:, :, :, -1]]
             cache["v"] = float(min(f.min() for f in faces))
         return cache["v"]
+
+    def swept(self, shifts: tuple[int, ...]) -> "SweptField":
+        """The grids as a hand moved back along its approach meets them (:class:`SweptField`;
+        ``shifts``: how far back, in cells along +z of the grid; memoised)."""
+        cache = self.__dict__.setdefault("_swept", {})
+        if shifts not in cache:
+            nx, ny, nz = self.spec.shape
+            V = self.values.view(-1, nz, ny, nx)
+            below = max(shifts) + 2  # a shift rounds by up to half a cell, the point's cell by another half
+            # z from -below to nz - 1 + max(shifts), the grid's first and last layers repeated (the clamp)
+            padded = torch.cat([V[:, :1].expand(-1, below, -1, -1), V, V[:, -1:].expand(-1, max(shifts), -1, -1)], dim=1)
+            low = padded[:, shifts[0] : shifts[0] + nz + below].clone()
+            for s in shifts[1:]:
+                torch.minimum(low, padded[:, s : s + nz + below], out=low)
+            step = float((V[:, 1:] - V[:, :-1]).abs().max()) if nz > 1 else 0.0
+            cache[shifts] = SweptField(low.reshape(-1).contiguous(), below, int(low[0].numel()), step)
+        return cache[shifts]
 
     def cell_to_frame(self, u: Float[Tensor, "... 3"]) -> Float[Tensor, "... 3"]:
         """Points in the grid's frame from cell coordinates (:meth:`lookup_frames`)."""

@@ -198,6 +198,15 @@ def shadow_points(points: np.ndarray, viewpoint: np.ndarray, depth: float, step:
     return voxel_downsample(behind, step)[0]
 
 
+def _stacked(gt, key: str, spec, grids) -> StackedField:
+    """The gripper's stacked grids, one :class:`StackedField` per memoised tensor set, so that what
+    it derives and keeps (its border, its swept bounds) is built once per process, not per plan."""
+    cache = gt.__dict__.setdefault("_stacked", {})
+    if key not in cache:
+        cache[key] = StackedField.of(spec, grids)
+    return cache[key]
+
+
 def build_problem(
     planning_input,
     gripper: Gripper,
@@ -311,8 +320,8 @@ def build_problem(
         sweep_tcp=gt.sweep - tcp[:, None],
         G_tcp=G_tcp,
         G_w=gt.G_w,
-        sdf=StackedField.of(gt.sdf_grid, gt.sdf),
-        nn=StackedField.of(gt.nn_grid, gt.nn_index),
+        sdf=_stacked(gt, "sdf", gt.sdf_grid, gt.sdf),
+        nn=_stacked(gt, "nn", gt.nn_grid, gt.nn_index),
         precond=precond,
         hand_radius=hand_radius,
         field=field,

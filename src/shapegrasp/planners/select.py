@@ -17,12 +17,23 @@ from torch import Tensor
 
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.geometry import transforms as tf
+from shapegrasp.geometry.cloud import query_workers
 from shapegrasp.planners.icp import hand_min_z
 from shapegrasp.planners.matching import transform
 from shapegrasp.planners.problem import Problem
 from shapegrasp.planners.result import PREGRASP_DISTANCE, Grasp
 
-__all__ = ["Evaluation", "matching_metrics", "grasp_free", "free_in_order", "rank_particles", "clearance", "tcp_to_flange", "to_grasps"]
+__all__ = [
+    "Evaluation",
+    "matching_metrics",
+    "grasp_free",
+    "free_in_order",
+    "rank_particles",
+    "clearance",
+    "swept_clearance",
+    "tcp_to_flange",
+    "to_grasps",
+]
 
 
 @dataclass
@@ -39,9 +50,19 @@ class Evaluation:
 
 
 def clearance(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int = 64, margin: float = 0.0) -> Tensor:
-    """Smallest SDF value over C for each particle (m), for a hand that is also kept above the
+    """Smallest SDF value over C for each particle (m), up to the reach of the hand's SDF grid
+    (:meth:`~shapegrasp.planners.matching.StackedField.border_min`, ~2 cm for the Franka Hand:
+    a hand with no point of C in its grid reads that), for a hand that is also kept above the
     table: the points of C the table test already keeps ``margin`` away are not read
     (:meth:`~shapegrasp.planners.problem.Problem.exact_points`)."""
+    if margin > pb.sdf.border_min():
+        return _clearance_everywhere(pb, theta, preshape, chunk, margin)
+    return swept_clearance(pb, theta, preshape, [], margin, chunk=chunk)[0]
+
+
+def _clearance_everywhere(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int, margin: float) -> Tensor:
+    """:func:`clearance` reading every point of C, also those outside the grid (they read its
+    border): for margins beyond the grid's reach."""
     J = theta.shape[0]
     out = torch.empty(J, dtype=theta.dtype, device=theta.device)
     C = pb.exact_points(margin)
@@ -61,6 +82,92 @@ def clearance(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int = 64, mar
     return out
 
 
+def swept_clearance(
+    pb: Problem,
+    theta: Tensor,
+    preshape: Tensor,
+    distances: list[float],
+    margin: float = 0.0,
+    gate: Tensor | None = None,
+    from_free: bool = True,
+    chunk: int = 64,
+) -> tuple[Tensor, Tensor]:
+    """The exact collision test of TCP-frame poses at the grasp and back along the approach, in
+    one pass over C: ``(clearance (J,), along (J,) bool)``.
+
+    ``clearance`` is the smallest SDF value over C at each pose (trilinear near the surface, the
+    nearest cell elsewhere), up to the grid's reach (``border_min``); ``along`` whether the hand,
+    moved back by every one of ``distances`` along its approach axis (−z), keeps C ``margin``
+    away, for the poses in ``gate`` (default all) that are free at the grasp (clearance ≥ 0; any
+    with ``from_free`` False); the others are False (True for all when ``distances`` is empty).
+
+    Moving the hand back by ``d`` moves every point of C by ``+d`` along z in the hand's frame, so
+    C is transformed once per pose, and only the points that land inside the SDF grid at the grasp
+    or at some distance are read at all: the others would read the grid's border, beyond
+    ``margin`` (≤ ``border_min``, the caller's to ensure) and beyond the reach the clearance is
+    reported to.
+    """
+    J = theta.shape[0]
+    sdf = pb.sdf
+    reach = sdf.border_min()
+    clear = torch.full((J,), reach, dtype=theta.dtype, device=theta.device)
+    along = torch.full((J,), not distances, dtype=torch.bool, device=theta.device)
+    C = pb.exact_points(margin)
+    nx, ny, nz = sdf.spec.shape
+    shift = [d / sdf.spec.voxel for d in distances]  # cells along +z
+    back = max(shift, default=0.0)
+    idx = sdf.indexer(theta.dtype)
+    if shift:
+        # one read of the swept grid bounds a pair's values at every distance: only the pairs it
+        # does not clear (near the hand at some distance: a few %) are read distance by distance
+        swept = sdf.swept(tuple(int(round(x)) for x in shift))
+        bound_ok = max(margin, 2.0 * sdf.spec.voxel) + swept.step  # nearest cells ≥ this: free, no trilinear
+        lo = torch.tensor([0.0, 0.0, -swept.below], dtype=theta.dtype, device=theta.device)
+        w_strides = idx.strides
+        w_base = float(swept.below * nx * ny)
+    for s in range(0, J, chunk):
+        th, pre = theta[s : s + chunk], preshape[s : s + chunk]
+        A = len(th)
+        R = Q.to_rotmat(th[:, 3:])
+        offset = pb.tcp[pre] - (th[:, None, :3] @ R).squeeze(1)
+        u = sdf.frame_cells(C, R, offset).view(-1, A, 3)  # (M, A, 3) cells at the grasp
+        ux, uy, uz = u.unbind(-1)
+        inside = (ux > -1) & (ux < nx) & (uy > -1) & (uy < ny) & (uz > -1 - back) & (uz < nz)
+        pair = inside.view(-1).nonzero().squeeze(-1)  # m * A + a
+        a_i = pair % A
+        uk = u.view(-1, 3).index_select(0, pair)  # (K, 3)
+        pre_k = pre[a_i]
+        base = (pre_k * sdf.cells).to(theta.dtype)
+        c = clear[s : s + A].scatter_reduce(0, a_i, _read(sdf, idx, uk, pre_k, base), "amin")
+        clear[s : s + A] = c
+        if not shift:
+            continue
+        tested = c >= 0 if from_free else torch.ones(A, dtype=torch.bool, device=theta.device)
+        if gate is not None:
+            tested &= gate[s : s + A]
+        cell = uk.round().clamp_(lo, idx.upper)
+        bound = torch.take(swept.values, (cell @ w_strides + (w_base + (pre_k * swept.cells).to(theta.dtype))).long())
+        keep = ((bound < bound_ok) & tested[a_i]).nonzero().squeeze(-1)
+        uk, pre_k, base, a_k = uk[keep], pre_k[keep], base[keep], a_i[keep]
+        blocked = ~tested
+        for dz in shift:
+            vals = _read(sdf, idx, uk + torch.tensor([0.0, 0.0, dz], dtype=uk.dtype, device=uk.device), pre_k, base)
+            blocked[a_k[vals < margin]] = True
+        along[s : s + A] = ~blocked
+    return clear, along
+
+
+def _read(sdf, idx, u: Tensor, pre: Tensor, base: Tensor) -> Tensor:
+    """SDF values at cell coordinates ``u`` ``(K, 3)`` of grids ``pre`` (flat offsets ``base``):
+    the nearest cell, trilinear within two cells of the surface."""
+    cell = u.round().clamp_(idx.zero, idx.upper)
+    vals = torch.take(sdf.values, (cell @ idx.strides + base).long())
+    near = (vals < 2.0 * sdf.spec.voxel).nonzero().squeeze(-1)
+    if near.numel():
+        vals[near] = sdf.trilinear(sdf.cell_to_frame(u[near]), pre[near])
+    return vals
+
+
 def matching_metrics(
     pb: Problem, theta: Tensor, w_com: float, w_ct: float, preshape: Tensor | None = None
 ) -> tuple[Tensor, Tensor, Tensor]:
@@ -74,7 +181,8 @@ def matching_metrics(
     # hand-sized clouds of a plan (the distances are exact either way)
     tree = cKDTree(pb.object_points.detach().cpu().numpy().astype(np.float64), leafsize=32, balanced_tree=False, compact_nodes=False)
     real = w > 0  # the padding of preshapes with fewer points of S weighs nothing: not searched
-    d, _ = tree.query(Sw[real].detach().cpu().numpy().astype(np.float64), workers=-1)
+    queries = Sw[real].detach().cpu().numpy().astype(np.float64)
+    d, _ = tree.query(queries, workers=query_workers(len(queries)))
     d2 = torch.zeros(w.shape, dtype=theta.dtype, device=theta.device)
     d2[real] = torch.as_tensor(d**2, dtype=theta.dtype, device=theta.device)
     matching_error = (d2 * w).sum(1) / w.sum(1)
@@ -90,73 +198,50 @@ def grasp_free(pb: Problem, theta: Tensor, preshape: Tensor, pregrasp: bool = Tr
 
     Free means no point of C inside the hand and the hand above the table at the grasp pose
     and — with ``pregrasp`` — all along the straight approach from the pre-grasp waypoint 15 cm
-    back along +z, which is how the grasp is executed (the harness, a real arm): a grasp whose
-    approach sweeps the hand through the observed object or the table cannot be reached.
-    ``clearance`` is the grasp pose's.
+    back along +z (clearance ≥ ``margin`` there), which is how the grasp is executed (the
+    harness, a real arm): a grasp whose approach sweeps the hand through the observed object or
+    the table cannot be reached. ``clearance`` is the grasp pose's (:func:`clearance`).
     """
-    c = clearance(pb, theta, preshape)
-    ok = c >= 0
-    if pb.has_table:
-        z = hand_min_z(pb, theta, preshape)
-        c = torch.minimum(c, z)
-        ok = ok & (z >= 0)
+    distances = []
     if pregrasp:
         distances = torch.linspace(PREGRASP_DISTANCE / (APPROACH_SAMPLES - 1), PREGRASP_DISTANCE, APPROACH_SAMPLES - 1).tolist()
+    above = None
+    if pb.has_table:
+        z = hand_min_z(pb, theta, preshape)
+        above = z >= 0
+    if margin > pb.sdf.border_min():
+        c = _clearance_everywhere(pb, theta, preshape, 64, margin)
+        ok = c >= 0
+    else:
+        c, along = swept_clearance(pb, theta, preshape, distances, margin, gate=above)
+        ok = (c >= 0) & along
+    if above is not None:
+        c = torch.minimum(c, z)
+        ok &= above
+    if distances:
         live = ok.nonzero().squeeze(-1)  # only poses free at the grasp need the approach
         if live.numel():
-            ok[live] = approach_free(pb, theta[live], preshape[live], distances, margin)
+            if margin > pb.sdf.border_min():
+                ok[live] = approach_free(pb, theta[live], preshape[live], distances, margin)
+            else:
+                ok[live] = _approach_above_table(pb, theta[live], preshape[live], distances)
     return c, ok
 
 
 def approach_free(pb: Problem, theta: Tensor, preshape: Tensor, distances: list[float], margin: float = 0.0, chunk: int = 64) -> Tensor:
     """Whether each TCP-frame pose, moved back by every one of ``distances`` along its approach
     axis (−z), keeps C out of the hand (clearance ≥ ``margin``, trilinear near the surface as
-    :func:`clearance`) and the hand above the table: ``(J,)`` bool.
-
-    Moving the hand back by ``d`` moves every point of C by ``+d`` along z in the hand's frame, so
-    C is transformed once per pose, and only the points that land inside the SDF grid at some
-    distance are read at all: the others read the grid's border, which is free (the test falls
-    back to reading everything when ``margin`` exceeds the border's value).
-    """
+    :func:`clearance`) and the hand above the table: ``(J,)`` bool (:func:`swept_clearance`,
+    which reads every point of C at each distance when ``margin`` exceeds the grid's border)."""
     J = theta.shape[0]
-    sdf = pb.sdf
-    if margin > sdf.border_min():
+    if margin > pb.sdf.border_min():
         ok = torch.ones(J, dtype=torch.bool, device=theta.device)
         approach = Q.to_rotmat(theta[:, 3:])[:, :, 2]
         for d in distances:
             th_d = torch.cat([theta[:, :3] - d * approach, theta[:, 3:]], dim=-1)
-            ok &= clearance(pb, th_d, preshape, margin=margin) >= margin
-        return ok & _approach_above_table(pb, theta, preshape, distances)
-    C = pb.exact_points(margin)
-    nx, ny, nz = sdf.spec.shape
-    shift = [d / sdf.spec.voxel for d in distances]  # cells along +z
-    idx = sdf.indexer(theta.dtype)
-    ok = torch.ones(J, dtype=torch.bool, device=theta.device)
-    for s in range(0, J, chunk):
-        th, pre = theta[s : s + chunk], preshape[s : s + chunk]
-        A = len(th)
-        R = Q.to_rotmat(th[:, 3:])
-        offset = pb.tcp[pre] - (th[:, None, :3] @ R).squeeze(1)
-        u = sdf.frame_cells(C, R, offset).view(-1, A, 3)  # (M, A, 3) cells at the grasp
-        ux, uy, uz = u.unbind(-1)
-        inside = (ux > -1) & (ux < nx) & (uy > -1) & (uy < ny) & (uz > -1 - max(shift)) & (uz < nz)
-        m_i, a_i = inside.nonzero(as_tuple=True)
-        if m_i.numel() == 0:
-            continue
-        uk = u[m_i, a_i]  # (K, 3)
-        pre_k = pre[a_i]
-        base = (pre_k * sdf.cells).to(theta.dtype)
-        blocked = torch.zeros(A, dtype=torch.bool, device=theta.device)
-        for dz in shift:
-            ud = uk + torch.tensor([0.0, 0.0, dz], dtype=uk.dtype, device=uk.device)
-            cell = ud.round().clamp_(idx.zero, idx.upper)
-            vals = torch.take(sdf.values, (cell @ idx.strides + base).long())
-            near = (vals < 2.0 * sdf.spec.voxel).nonzero().squeeze(-1)
-            if near.numel():
-                vals[near] = sdf.trilinear(sdf.cell_to_frame(ud[near]), pre_k[near])
-            bad = a_i[vals < margin]
-            blocked[bad] = True
-        ok[s : s + chunk] = ~blocked
+            ok &= _clearance_everywhere(pb, th_d, preshape, chunk, margin) >= margin
+    else:
+        _, ok = swept_clearance(pb, theta, preshape, distances, margin, from_free=False, chunk=chunk)
     return ok & _approach_above_table(pb, theta, preshape, distances)
 
 
