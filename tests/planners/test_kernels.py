@@ -51,13 +51,17 @@ def test_lookup_frames_reads_the_cells_of_the_transformed_points(problem):
 
 @pytest.mark.parametrize("margin", [0.0, 0.002, 1.0])
 @pytest.mark.parametrize("distances", [[0.03, 0.06, 0.09, 0.12, 0.15], [0.0111, 0.0473, 0.0936]], ids=["whole-cells", "between-cells"])
-def test_approach_test_equals_testing_every_distance(problem, margin, distances):
+@pytest.mark.parametrize("float_index", [True, False], ids=["float-index", "integer-index"])
+def test_approach_test_equals_testing_every_distance(problem, margin, distances, float_index, monkeypatch):
     """Reading only the points that can enter the hand's grid, and those only where the swept
     field does not clear them, gives the same verdict as reading all of C at each approach
     distance (margin 1 m is above the grid's border: the full path)."""
+    from shapegrasp.planners import select
     from shapegrasp.planners.icp import hand_min_z
     from shapegrasp.planners.select import _clearance_everywhere, approach_free
 
+    if not float_index:  # the integer indices of swept fields too large for float32 ones
+        monkeypatch.setattr(select, "FLOAT32_EXACT_INDEX", 0)
     pb = problem
     th = _poses(pb, 0.15, seed=1)  # many are free at the grasp and blocked on the way in
     # and hands beyond the box facing away from it: the box starts behind the hand's grid and

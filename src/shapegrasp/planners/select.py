@@ -82,6 +82,9 @@ def _clearance_everywhere(pb: Problem, theta: Tensor, preshape: Tensor, chunk: i
     return out
 
 
+FLOAT32_EXACT_INDEX = 2**24  # float32 flat indices are exact below this many cells (larger swept fields: integer indices)
+
+
 def swept_clearance(
     pb: Problem,
     theta: Tensor,
@@ -123,8 +126,8 @@ def swept_clearance(
         swept = sdf.swept(tuple(int(round(x)) for x in shift))
         bound_ok = max(margin, 2.0 * sdf.spec.voxel) + swept.step  # nearest cells ≥ this: free, no trilinear
         lo = torch.tensor([0.0, 0.0, -swept.below], dtype=theta.dtype, device=theta.device)
-        w_strides = idx.strides
         w_base = float(swept.below * nx * ny)
+        float_index = theta.dtype == torch.float64 or swept.values.numel() < FLOAT32_EXACT_INDEX
     for s in range(0, J, chunk):
         th, pre = theta[s : s + chunk], preshape[s : s + chunk]
         A = len(th)
@@ -146,7 +149,12 @@ def swept_clearance(
         if gate is not None:
             tested &= gate[s : s + A]
         cell = uk.round().clamp_(lo, idx.upper)
-        bound = torch.take(swept.values, (cell @ w_strides + (w_base + (pre_k * swept.cells).to(theta.dtype))).long())
+        if float_index:
+            flat = (cell @ idx.strides + (w_base + (pre_k * swept.cells).to(theta.dtype))).long()
+        else:
+            ci = cell.long()
+            flat = ci[:, 0] + nx * (ci[:, 1] + ny * (ci[:, 2] + swept.below)) + pre_k.long() * swept.cells
+        bound = torch.take(swept.values, flat)
         keep = ((bound < bound_ok) & tested[a_i]).nonzero().squeeze(-1)
         uk, pre_k, base, a_k = uk[keep], pre_k[keep], base[keep], a_i[keep]
         blocked = ~tested
