@@ -54,9 +54,8 @@ def clearance(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int = 64, mar
     (:meth:`~shapegrasp.planners.matching.StackedField.border_min`, ~2 cm for the Franka Hand:
     a hand with no point of C in its grid reads that), for a hand that is also kept above the
     table: the points of C the table test already keeps ``margin`` away are not read
-    (:meth:`~shapegrasp.planners.problem.Problem.exact_points`)."""
-    if margin > pb.sdf.border_min():
-        return _clearance_everywhere(pb, theta, preshape, chunk, margin)
+    (:meth:`~shapegrasp.planners.problem.Problem.exact_points`). A ``margin`` beyond the grid's
+    reach reads every point of C, the clearance uncapped."""
     return swept_clearance(pb, theta, preshape, [], margin, chunk=chunk)[0]
 
 
@@ -107,12 +106,14 @@ def swept_clearance(
     Moving the hand back by ``d`` moves every point of C by ``+d`` along z in the hand's frame, so
     C is transformed once per pose, and only the points that land inside the SDF grid at the grasp
     or at some distance are read at all: the others would read the grid's border, beyond
-    ``margin`` (≤ ``border_min``, the caller's to ensure) and beyond the reach the clearance is
-    reported to.
+    ``margin`` and beyond the reach the clearance is reported to. A ``margin`` beyond the border
+    reads every point of C at the grasp and at each distance instead (the clearance uncapped).
     """
     J = theta.shape[0]
     sdf = pb.sdf
     reach = sdf.border_min()
+    if margin > reach:
+        return _swept_everywhere(pb, theta, preshape, distances, margin, gate, from_free, chunk)
     clear = torch.full((J,), reach, dtype=theta.dtype, device=theta.device)
     along = torch.full((J,), not distances, dtype=torch.bool, device=theta.device)
     C = pb.exact_points(margin)
@@ -163,6 +164,25 @@ def swept_clearance(
             blocked[a_k[vals < margin]] = True
         along[s : s + A] = ~blocked
     return clear, along
+
+
+def _swept_everywhere(pb: Problem, theta, preshape, distances, margin: float, gate, from_free: bool, chunk: int) -> tuple[Tensor, Tensor]:
+    """:func:`swept_clearance` reading all of C at the grasp and at each distance: for margins
+    beyond the grid's border, which every point outside the grid would fail."""
+    c = _clearance_everywhere(pb, theta, preshape, chunk, margin)
+    along = c >= 0 if from_free else torch.ones(theta.shape[0], dtype=torch.bool, device=theta.device)
+    if gate is not None:
+        along &= gate
+    if not distances:
+        return c, torch.ones_like(along)
+    approach = Q.to_rotmat(theta[:, 3:])[:, :, 2]
+    for d in distances:
+        live = along.nonzero().squeeze(-1)
+        if live.numel() == 0:
+            break
+        th_d = torch.cat([theta[live, :3] - d * approach[live], theta[live, 3:]], dim=-1)
+        along[live] = _clearance_everywhere(pb, th_d, preshape[live], chunk, margin) >= margin
+    return c, along
 
 
 def _read(sdf, idx, u: Tensor, pre: Tensor, base: Tensor) -> Tensor:
@@ -217,39 +237,23 @@ def grasp_free(pb: Problem, theta: Tensor, preshape: Tensor, pregrasp: bool = Tr
     if pb.has_table:
         z = hand_min_z(pb, theta, preshape)
         above = z >= 0
-    if margin > pb.sdf.border_min():
-        c = _clearance_everywhere(pb, theta, preshape, 64, margin)
-        ok = c >= 0
-    else:
-        c, along = swept_clearance(pb, theta, preshape, distances, margin, gate=above)
-        ok = (c >= 0) & along
+    c, along = swept_clearance(pb, theta, preshape, distances, margin, gate=above)
+    ok = (c >= 0) & along
     if above is not None:
         c = torch.minimum(c, z)
         ok &= above
     if distances:
         live = ok.nonzero().squeeze(-1)  # only poses free at the grasp need the approach
         if live.numel():
-            if margin > pb.sdf.border_min():
-                ok[live] = approach_free(pb, theta[live], preshape[live], distances, margin)
-            else:
-                ok[live] = _approach_above_table(pb, theta[live], preshape[live], distances)
+            ok[live] = _approach_above_table(pb, theta[live], preshape[live], distances)
     return c, ok
 
 
 def approach_free(pb: Problem, theta: Tensor, preshape: Tensor, distances: list[float], margin: float = 0.0, chunk: int = 64) -> Tensor:
     """Whether each TCP-frame pose, moved back by every one of ``distances`` along its approach
     axis (−z), keeps C out of the hand (clearance ≥ ``margin``, trilinear near the surface as
-    :func:`clearance`) and the hand above the table: ``(J,)`` bool (:func:`swept_clearance`,
-    which reads every point of C at each distance when ``margin`` exceeds the grid's border)."""
-    J = theta.shape[0]
-    if margin > pb.sdf.border_min():
-        ok = torch.ones(J, dtype=torch.bool, device=theta.device)
-        approach = Q.to_rotmat(theta[:, 3:])[:, :, 2]
-        for d in distances:
-            th_d = torch.cat([theta[:, :3] - d * approach, theta[:, 3:]], dim=-1)
-            ok &= _clearance_everywhere(pb, th_d, preshape, chunk, margin) >= margin
-    else:
-        _, ok = swept_clearance(pb, theta, preshape, distances, margin, from_free=False, chunk=chunk)
+    :func:`clearance`) and the hand above the table: ``(J,)`` bool (:func:`swept_clearance`)."""
+    _, ok = swept_clearance(pb, theta, preshape, distances, margin, from_free=False, chunk=chunk)
     return ok & _approach_above_table(pb, theta, preshape, distances)
 
 
