@@ -270,6 +270,19 @@ def experiments() -> dict[str, Experiment]:
             ["f5_9"],
         ),
         Experiment(
+            "f5_9_full",
+            "Figure 5.9 in full: 4 yaws x 2 camera elevations x 10 trials per object (5 120 grasps per method)",
+            [
+                _compare(
+                    "f5_9_full",
+                    "franka",
+                    ["hybrid", "as-icp", "antipodal"],
+                    protocol=["--trials", "10", "--yaws", "0,90,180,270", "--elevations", "20,50", "--no-rescale"],
+                )
+            ],
+            ["f5_9_full"],
+        ),
+        Experiment(
             "s5_5",
             "§5.5.1: seen (training) against unseen objects, hybrid and AS-ICP, Franka, partial views",
             [_compare("s5_5_seen", "franka", ["hybrid", "as-icp"], objects=SEEN)],

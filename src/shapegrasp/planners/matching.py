@@ -220,6 +220,8 @@ class StackedField:
         ``shifts``: how far back, in cells along +z of the grid; memoised)."""
         cache = self.__dict__.setdefault("_swept", {})
         if shifts not in cache:
+            if not shifts or min(shifts) < 0:
+                raise ValueError(f"swept fields are for shifts back along the approach (≥ 0 cells), got {shifts!r}")
             nx, ny, nz = self.spec.shape
             V = self.values.view(-1, nz, ny, nx)
             below = max(shifts) + 2  # a shift rounds by up to half a cell, the point's cell by another half
