@@ -256,32 +256,25 @@ def experiments() -> dict[str, Experiment]:
             ],
             ["t5_1_full"],
         ),
-        Experiment(
-            "f5_9",
-            "Figure 5.9 under the thesis's protocol: 4 yaws x 2 camera elevations (20 and 50 degrees) per object",
-            [
-                _compare(
-                    "f5_9",
-                    "franka",
-                    ["hybrid", "as-icp", "antipodal"],
-                    protocol=["--trials", "1", "--yaws", "0,90,180,270", "--elevations", "20,50", "--no-rescale"],
-                )
-            ],
-            ["f5_9"],
-        ),
-        Experiment(
-            "f5_9_full",
-            "Figure 5.9 in full: 4 yaws x 2 camera elevations x 10 trials per object (5 120 grasps per method)",
-            [
-                _compare(
-                    "f5_9_full",
-                    "franka",
-                    ["hybrid", "as-icp", "antipodal"],
-                    protocol=["--trials", "10", "--yaws", "0,90,180,270", "--elevations", "20,50", "--no-rescale"],
-                )
-            ],
-            ["f5_9_full"],
-        ),
+        *[
+            Experiment(
+                name,
+                title,
+                [
+                    _compare(
+                        name,
+                        "franka",
+                        ["hybrid", "as-icp", "antipodal"],
+                        protocol=["--trials", trials, "--yaws", "0,90,180,270", "--elevations", "20,50", "--no-rescale"],
+                    )
+                ],
+                [name],
+            )
+            for name, trials, title in (
+                ("f5_9", "1", "Figure 5.9 under the thesis's protocol: 4 yaws x 2 camera elevations (20 and 50 degrees) per object"),
+                ("f5_9_full", "10", "Figure 5.9 in full: 4 yaws x 2 camera elevations x 10 trials per object (5 120 grasps per method)"),
+            )
+        ],
         Experiment(
             "s5_5",
             "§5.5.1: seen (training) against unseen objects, hybrid and AS-ICP, Franka, partial views",
