@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from shapegrasp.grippers import load_gripper
-from shapegrasp.planners.config import RANKING_FEATURES
+from shapegrasp.planners.config import RANKING_FEATURES, RankingConfig
 from shapegrasp.planners.contact import GraspContacts
 from shapegrasp.planners.select import REFERENCE_HAND_SCALE, hand_scale, ranking_features
 
@@ -93,6 +93,33 @@ def fit(X: np.ndarray, y: np.ndarray, l2: float) -> tuple[np.ndarray, float]:
     return raw, float(w[-1] - (mu / sd) @ w[:-1])
 
 
+def pairs(X: np.ndarray, y: np.ndarray, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Within-plan differences ``x_held − x_dropped`` of every (held, not held) pair of grasps of
+    one plan, each also reversed with the opposite label: the rows of a pairwise (Bradley–Terry)
+    fit, which learns only what tells the grasps of one view apart, not which objects are hard."""
+    D = []
+    for p in np.unique(plan):
+        i = np.flatnonzero(plan == p)
+        good, bad = i[y[i] > 0.5], i[y[i] <= 0.5]
+        if len(good) and len(bad):
+            D.append((X[good][:, None, :] - X[bad][None, :, :]).reshape(-1, X.shape[1]))
+    if not D:
+        return np.zeros((0, X.shape[1])), np.zeros(0)
+    D = np.concatenate(D)
+    return np.r_[D, -D], np.r_[np.ones(len(D)), np.zeros(len(D))]
+
+
+def fit_objective(X: np.ndarray, y: np.ndarray, plan: np.ndarray, l2: float, objective: str) -> tuple[np.ndarray, float]:
+    """The weights by ``objective``: ``held`` (every grasp's outcome) or ``pairwise`` (within plans)."""
+    if objective == "held":
+        return fit(X, y, l2)
+    D, t = pairs(X, y, plan)
+    if not len(t):
+        raise SystemExit("error: no plan has both a held and a dropped grasp among its executed ones")
+    w, _ = fit(D, t, l2)
+    return w, 0.0
+
+
 def auc(s: np.ndarray, y: np.ndarray) -> float:
     order = np.argsort(s, kind="stable")
     r = np.empty(len(s))
@@ -113,8 +140,15 @@ def main() -> None:
     ap.add_argument("--gripper", required=True, help="the hand the runs used (for its size)")
     ap.add_argument("--check", nargs="*", default=[], help="runs to judge the fitted weights on (other objects)")
     ap.add_argument("--l2", type=float, default=10.0, help="L2 penalty on the standardised weights (default 10)")
+    ap.add_argument(
+        "--objective",
+        choices=["held", "pairwise"],
+        default="held",
+        help="fit every grasp's outcome, or only which grasp of a plan held and which did not (default held)",
+    )
     args = ap.parse_args()
-    scale = hand_scale(load_gripper(args.gripper)) / REFERENCE_HAND_SCALE
+    gripper = load_gripper(args.gripper)
+    scale = hand_scale(gripper) / REFERENCE_HAND_SCALE
     X, y, obj, plan = rows(args.runs, scale)
     print(f"{len(y)} executed grasps of {len(np.unique(plan))} plans, {y.mean():.3f} held; hand scale {scale:.2f}")
     # cross-validation with folds by object
@@ -124,9 +158,9 @@ def main() -> None:
     cv = np.zeros(len(y))
     for fold in np.array_split(objs, 5):
         te = np.isin(obj, fold)
-        w, b = fit(X[~te], y[~te], args.l2)
+        w, b = fit_objective(X[~te], y[~te], plan[~te], args.l2, args.objective)
         cv[te] = X[te] @ w + b
-    w, b = fit(X, y, args.l2)
+    w, b = fit_objective(X, y, plan, args.l2, args.objective)
     top1 = float(np.mean([y[(plan == p)][0] for p in np.unique(plan)]))
     oracle = float(np.mean([y[plan == p].max() for p in np.unique(plan)]))
     print(
@@ -137,9 +171,13 @@ def main() -> None:
         sc = Xc @ w
         t1 = float(np.mean([yc[pc == p][0] for p in np.unique(pc)]))
         print(f"check: {len(yc)} grasps, AUC {auc(sc, yc):.3f}; top-1 as ranked {t1:.3f}, re-ranked {reranked(sc, yc, pc):.3f}")
+    # A feature that never varies among the executed grasps (every one passed the demotions, so
+    # e.g. `touch` is 1 throughout) has no fitted weight: keep the one the ranking uses today.
+    current = RankingConfig().weights(gripper.description.ranking)
+    constant = X.std(0) < 1e-9
     print("ranking:")
-    for k, v in zip(NAMES, w):
-        print(f"  w_{k}: {v:.3f}")
+    for k, v, c in zip(NAMES, w, constant):
+        print(f"  w_{k}: {current[f'w_{k}']:.3f}  # constant in these runs: the current weight" if c else f"  w_{k}: {v:.3f}")
 
 
 if __name__ == "__main__":

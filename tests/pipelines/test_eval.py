@@ -108,6 +108,19 @@ def test_resume_refuses_a_run_made_with_other_planner_defaults(tmp_path):
         run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
 
 
+def test_resume_refuses_a_run_made_with_other_gripper_ranking_weights(tmp_path):
+    """The hand's fitted ranking weights live in its description, not in the planner config: a
+    run records the effective ones and is not resumed once they change."""
+    cfg = _cfg(trials=1, yaws=(0.0,), gripper="kg3")
+    run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["config"]["gripper_ranking"]["w_top_down"] == 5.224  # kg3.yaml's, not the reference 2.0
+    run["config"]["gripper_ranking"]["w_top_down"] = 2.0  # as before the KG3 had weights of its own
+    (tmp_path / "run.json").write_text(json.dumps(run))
+    with pytest.raises(ConfigError, match="different run.*gripper_ranking"):
+        run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
+
+
 def test_same_seed_same_records_in_process_and_in_workers(tmp_path):
     cfg = _cfg(view="partial", elevations=(30.0,), yaws=(0.0, 180.0))
     run_eval(cfg, tmp_path / "a", planner=TopDownPlanner(), workers=1, progress=False)

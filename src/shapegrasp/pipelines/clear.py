@@ -46,7 +46,7 @@ import numpy as np
 from shapegrasp.data.objects import load_object, resolve_objects
 from shapegrasp.errors import ConfigError, ShapegraspError
 from shapegrasp.jsonsafe import dumps, finite
-from shapegrasp.pipelines.eval import _default_workers, check_run_file, prepare_object, read_records
+from shapegrasp.pipelines.eval import _default_workers, check_run_file, gripper_ranking, prepare_object, read_records
 from shapegrasp.sim.camera import CameraConfig, render_depth
 from shapegrasp.sim.scene import Scene, SimConfig
 from shapegrasp.sim.trial import TrialConfig, run_trial
@@ -116,6 +116,7 @@ class ClearConfig:
         """The settings that define the run's results (compared on resume), defaults included."""
         d = asdict(self)
         d.pop("device")
+        d["gripper_ranking"] = gripper_ranking(self.gripper)
         return json.loads(json.dumps(d))
 
 

@@ -73,6 +73,7 @@ __all__ = [
     "target_point",
     "fits_together",
     "check_run_file",
+    "gripper_ranking",
 ]
 
 Planner = Callable[..., Any]  # (points, viewpoint, gripper, seed[, target=]) -> PlanResult | [Grasp]
@@ -144,7 +145,18 @@ class EvalConfig:
         d.pop("device")
         d["yaws"] = [float(v) for v in self.yaws]
         d["elevations"] = [float(v) for v in self.elevations]
+        d["gripper_ranking"] = gripper_ranking(self.gripper)
         return json.loads(json.dumps(d))
+
+
+def gripper_ranking(gripper: str) -> dict[str, float]:
+    """The ranking weights the planners use with ``gripper`` where the planner config sets none:
+    its description's fitted ones over the reference (part of a run's identity, since they are
+    not in the planner config)."""
+    from shapegrasp.grippers.description import load_description
+    from shapegrasp.planners.config import RankingConfig
+
+    return RankingConfig().weights(load_description(gripper).ranking)
 
 
 @dataclass(frozen=True)
