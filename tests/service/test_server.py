@@ -171,7 +171,10 @@ def test_files_on_the_server_are_refused_unless_allowed(server, box):
             c.plan(pts, gripper="my_hand.yaml")
 
 
-def test_serve_command_answers_and_stops_on_interrupt(tmp_path):
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_serve_command_answers_and_stops_on_interrupt(tmp_path, signame):
+    """Ctrl-C and SIGTERM stop the server cleanly, also when it inherits an ignored SIGINT (a
+    server started in the background by a shell)."""
     import os
     import signal
     import socket
@@ -186,13 +189,14 @@ def test_serve_command_answers_and_stops_on_interrupt(tmp_path):
         stderr=subprocess.STDOUT,
         text=True,
         env=env,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
     )
     try:
         assert "listening on tcp://127.0.0.1:" in proc.stdout.readline()
         with Client(f"localhost:{port}", timeout=30) as c:
             st = c.status()
         assert st["grippers_loaded"] == [] and st["requests"] == 1
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(getattr(signal, signame))
         out, _ = proc.communicate(timeout=30)
         assert proc.returncode == 0 and "stopped after 1 requests" in out
     finally:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 
 from shapegrasp.cli.common import add_device, resolve_device
 from shapegrasp.errors import ConfigError
@@ -52,9 +53,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
     server = GraspServer(
         args.host, args.port, token=args.token, limits=limits, device=device, allow_files=args.allow_files, preload=preload
     )
+    # Ctrl-C and a plain `kill` (SIGTERM: docker stop, systemd) both stop the loop cleanly, also
+    # when the server was started in the background, where the shell leaves SIGINT ignored.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _interrupt)
     print(
         f"shapegrasp serve: listening on tcp://{server.address} (grippers loaded: {', '.join(preload) or 'none'}; "
-        f"token {'required' if server.token else 'not required'}); Ctrl-C stops",
+        f"token {'required' if server.token else 'not required'}); Ctrl-C or SIGTERM stops",
         flush=True,
     )
     try:
@@ -65,3 +70,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         server.close()
         print(f"shapegrasp serve: stopped after {server.counts['requests']} requests ({server.counts['errors']} errors)", flush=True)
     return 0
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
