@@ -48,7 +48,7 @@ def _contacts(**cols) -> GraspContacts:
 def test_fitted_hands_rank_with_their_own_weights(name):
     g = load_gripper(name)
     w = RankingConfig().weights(g.description.ranking)
-    assert set(g.description.ranking) == {f"w_{k}" for k in (k[2:] for k in REFERENCE_RANKING)}
+    assert set(g.description.ranking) == set(REFERENCE_RANKING)  # every weight, fitted
     assert w == {**REFERENCE_RANKING, **g.description.ranking} and w != REFERENCE_RANKING
     assert RankingConfig(w_top_down=0.5).weights(g.description.ranking)["w_top_down"] == 0.5  # the planner config wins
 
