@@ -48,6 +48,7 @@ CONFIGS: dict[str, str] = {
     **{f"br{v}": f"bandwidth_rotation: {v}\n" for v in ("0.05", "0.5")},
     **{f"w{w}": f"model: {ROOT / f'w{w}'}\n" for w in (256, 512)},
     **{f"full_{v}": f"model: {ROOT / f'full_{v}'}\n" for v in ("posed", "w512")},
+    **{v: f"model: {ROOT / v}\n" for v in ("new_data", "new_data_tuned")},
 }
 # the shipped model's data and training recipe (docs/RESULTS.md, "The energy model and the hybrid")
 HOUSEHOLD_TRAIN_H5 = "runs/household_train.h5"
@@ -57,6 +58,14 @@ TRAIN_DATAGEN = (
 )
 VAL_DATAGEN = "datagen --gripper franka --objects household-val --no-rescale --grasps-per-view 62 --yaws 0 90 --elevations 45 --out"
 FULL_RECIPE = "--epochs 6 --threads 1 --scheme group --hard-negatives 1.0"
+# Dataset 2 (Table 5.1, "new data"): the hybrid's own grasps and their perturbations, on views the
+# shipped model never saw (other yaws, the compare protocol's elevation, another seed)
+NEW_DATA_H5 = "runs/household_train_d2.h5"
+NEW_DATAGEN = (
+    "datagen --gripper franka --objects household-train --no-rescale --grasps-per-view 62 "
+    "--sources hybrid:0.5,perturb:0.5 --yaws 60 180 300 --elevations 45 --seed 1 --out"
+)
+FINE_TUNE_RECIPE = "--init pretrained --epochs 3 --lr 3e-4 --threads 1 --scheme group --hard-negatives 1.0"
 
 
 @dataclass
@@ -255,6 +264,18 @@ def experiments() -> dict[str, Experiment]:
                 _compare("t5_1_full", "franka", ["hybrid", "hybrid@full_posed", "hybrid@full_w512"], objects=VAL),
             ],
             ["t5_1_full"],
+        ),
+        Experiment(
+            "t5_1_new_data",
+            "Table 5.1, Ours new data: Dataset 2 from the hybrid's own grasps; a model trained on it alone and the shipped "
+            "model fine-tuned on it, household-val",
+            [
+                [*NEW_DATAGEN.split(), NEW_DATA_H5],
+                ["train", "--data", NEW_DATA_H5, *FULL_RECIPE.split(), "--out", str(ROOT / "new_data")],
+                ["train", "--data", NEW_DATA_H5, *FINE_TUNE_RECIPE.split(), "--out", str(ROOT / "new_data_tuned")],
+                _compare("t5_1_new_data", "franka", ["hybrid", "hybrid@new_data", "hybrid@new_data_tuned"], objects=VAL),
+            ],
+            ["t5_1_new_data"],
         ),
         *[
             Experiment(

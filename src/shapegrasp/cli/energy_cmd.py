@@ -45,11 +45,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--scheme", default="group", choices=["raw", "balanced", "localized", "group"], help="data processing (§5.4.1)")
     t.add_argument(
         "--variant",
-        default="local",
         choices=["pose", "posed", "local"],
-        help="pose into the MLP (fast), posed gripper cloud (thesis), or pose plus the object points between the fingers",
+        help="pose into the MLP (fast), posed gripper cloud (thesis), or pose plus the object points between the fingers (default)",
     )
-    t.add_argument("--object-points", type=int, default=256, help="object points the object encoder sees")
+    t.add_argument("--object-points", type=int, help="object points the object encoder sees (default 256)")
     t.add_argument(
         "--no-gripper-cloud",
         action="store_true",
@@ -60,6 +59,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=int,
         metavar="N",
         help="width of the last per-point layer of the object and gripper encoders (default 256; Table 5.1's 'Ours 512': 512)",
+    )
+    t.add_argument(
+        "--init",
+        metavar="MODEL",
+        help="start from this model's weights and architecture instead of random ones (fine-tuning; the thesis's "
+        "Dataset-2 bootstrap): a model folder, or 'pretrained' for the model shipped for the gripper",
     )
     t.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     t.add_argument("--eval-data", nargs="+", help="datagen file(s) of held-out objects: report how the model ranks their grasps")
@@ -141,7 +146,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from shapegrasp.pipelines.dataset import PairConfig, load_views
     from shapegrasp.pipelines.train import TrainConfig, train
 
-    model_cfg = _model_config(args)
+    model_cfg = _model_config(args) if args.init in (None, "pretrained") else _init_config(args, Path(args.init))
     only = None
     if args.objects:
         from shapegrasp.data.objects import resolve_objects
@@ -157,6 +162,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     if len(grippers) > 1 and not args.gripper:
         raise ConfigError(f"the data files were made for different grippers {sorted(grippers)}; pass --gripper")
     gripper = load_gripper(args.gripper or grippers.pop())
+    init = None
+    if args.init:
+        from shapegrasp.energy.checkpoint import pretrained_path
+
+        init = pretrained_path(gripper.name) if args.init == "pretrained" else Path(args.init)
+        model_cfg = _init_config(args, init, gripper.name)
     cfg = TrainConfig(
         epochs=args.epochs,
         batch_size=args.batch_size,
@@ -166,6 +177,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         threads=args.threads,
         keep_best=not args.keep_last,
         model=model_cfg,
+        init=str(init) if init else None,
     )
     n_grasps = sum(len(v.success) for v in views)
     n_pos = sum(int(v.success.sum()) for v in views)
@@ -184,7 +196,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     kept_epoch = json.loads((Path(args.out) / "config.json").read_text())["training"]["kept_epoch"]
     kept = history[kept_epoch - 1]
     print(
-        f"trained {args.variant} model{'' if model_cfg.gripper_cloud else ' without the gripper cloud'} on {len(views)} views ({n_pos} of {n_grasps} grasps successful), scheme {args.scheme}: "
+        f"{'fine-tuned' if init else 'trained'} {model_cfg.variant} model{'' if model_cfg.gripper_cloud else ' without the gripper cloud'} on {len(views)} views ({n_pos} of {n_grasps} grasps successful), scheme {args.scheme}: "
         f"kept epoch {kept['epoch']} of {len(history)}: train loss {kept['train_loss']:.3f}, validation loss {kept['val_loss']:.3f}, energy gap {kept['val_gap']:.3f}"
     )
     if eval_views:
@@ -201,12 +213,30 @@ def _model_config(args: argparse.Namespace) -> EnergyModelConfig:
     """The energy model's architecture from ``train``'s options (checked before any data is read)."""
     from shapegrasp.energy.model import EnergyModelConfig
 
-    kw = {"variant": args.variant, "object_points": args.object_points, "gripper_cloud": not args.no_gripper_cloud}
+    kw = {"variant": args.variant or "local", "object_points": args.object_points or 256, "gripper_cloud": not args.no_gripper_cloud}
     if args.encoder_width is not None:
         if args.encoder_width < 8:
             raise ConfigError(f"--encoder-width must be at least 8, not {args.encoder_width}")
         kw["conv_widths"] = EnergyModelConfig.conv_widths[:-1] + (args.encoder_width,)
     return EnergyModelConfig(**kw)
+
+
+def _init_config(args: argparse.Namespace, folder: Path, gripper: str | None = None) -> EnergyModelConfig:
+    """The architecture of the ``--init`` model (checked against ``gripper`` when given); the
+    architecture options may only repeat it."""
+    from shapegrasp.energy.checkpoint import load_checkpoint
+
+    cfg = load_checkpoint(folder, gripper=gripper)[0].config
+    asked = {
+        "--variant": (args.variant, cfg.variant),
+        "--object-points": (args.object_points, cfg.object_points),
+        "--encoder-width": (args.encoder_width, cfg.conv_widths[-1]),
+        "--no-gripper-cloud": (True if args.no_gripper_cloud else None, not cfg.gripper_cloud),
+    }
+    for flag, (value, own) in asked.items():
+        if value is not None and value != own:
+            raise ConfigError(f"{flag} differs from the architecture of the --init model {folder} ({own}); drop it")
+    return cfg
 
 
 def cmd_energy_map(args: argparse.Namespace) -> int:

@@ -19,8 +19,9 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from shapegrasp.energy.checkpoint import save_checkpoint
+from shapegrasp.energy.checkpoint import load_checkpoint, save_checkpoint
 from shapegrasp.energy.model import EnergyModel, EnergyModelConfig, local_inputs, pose_features
+from shapegrasp.errors import ConfigError
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.grippers import Gripper
 from shapegrasp.grippers.clouds import gripper_clouds
@@ -42,6 +43,7 @@ class TrainConfig:
     seed: int = 0
     threads: int | None = None  # torch threads (None: torch's default)
     keep_best: bool = True  # the checkpoint is the epoch with the lowest validation loss (else the last)
+    init: str | None = None  # a checkpoint folder to start from (fine-tuning); its architecture must be ``model``
     pairs: PairConfig = field(default_factory=PairConfig)
     model: EnergyModelConfig = field(default_factory=EnergyModelConfig)
 
@@ -165,6 +167,11 @@ def train(
     device = torch.device(device)
     train_views, val_views = _split_groups(views, cfg.val_fraction, cfg.seed)
     model = EnergyModel(cfg.model).to(device)
+    if cfg.init:
+        start, _ = load_checkpoint(cfg.init, gripper=gripper.name)
+        if start.config != cfg.model:
+            raise ConfigError(f"the architecture of the initial model {cfg.init} differs from the one asked for")
+        model.load_state_dict(start.state_dict())
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     tcps = np.stack([p.tcp for p in gripper.preshapes])
     grip = torch.as_tensor(gripper_clouds(gripper, cfg.model.gripper_points), dtype=torch.float32, device=device)
