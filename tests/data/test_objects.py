@@ -197,6 +197,17 @@ def test_broken_mesh_files_give_one_line_object_error(tmp_path, filename, conten
     assert "\n" not in str(info.value)
 
 
+def test_a_mesh_in_millimetres_is_refused_with_a_hint(tmp_path):
+    path = tmp_path / "box_mm.stl"
+    trimesh.creation.box([60.0, 60.0, 120.0]).export(path)  # a 6 x 6 x 12 cm box written in mm
+    with pytest.raises(ObjectError, match=r"120\.0 m across: is the mesh in millimetres \(12\.0 cm\)") as info:
+        load_object(str(path))
+    assert "\n" not in str(info.value)
+    ok = tmp_path / "box_m.stl"
+    trimesh.creation.box([0.06, 0.06, 0.12]).export(ok)
+    assert load_object(str(ok)).extents == pytest.approx([0.06, 0.06, 0.12])
+
+
 def test_urdf_pointing_at_missing_mesh(tmp_path):
     (tmp_path / "m.urdf").write_text(
         '<robot name="m"><link name="b"><collision><geometry><mesh filename="gone.obj"/></geometry></collision></link></robot>'

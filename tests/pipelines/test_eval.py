@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from shapegrasp.errors import CloudError, ConfigError
+from shapegrasp.errors import CloudError, ConfigError, ObjectError
 from shapegrasp.jsonsafe import dumps
 from shapegrasp.pipelines.eval import EvalConfig, read_records, run_eval, trial_specs
 from shapegrasp.planners.result import PlanResult
@@ -217,6 +217,9 @@ def test_broken_objects_are_skipped_and_reported(tmp_path):
     assert s["trials"] == 1 and set(s["per_object"]) == {"cube"}
     assert str(bad) in s["meta"]["skipped_objects"]
     assert "skipped" in (tmp_path / "out" / "summary.md").read_text()
+    # nothing left to run is an error that says why, not an empty run
+    with pytest.raises(ObjectError, match="none of the 1 objects can be loaded .*NaN"):
+        run_eval(_cfg(objects=str(bad), trials=1, yaws=(0.0,)), tmp_path / "none", planner=TopDownPlanner(), workers=1, progress=False)
 
 
 # --- cluttered tables --------------------------------------------------------------------------

@@ -303,6 +303,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         save_views=args.save_views,
         save_plans=args.save_plans,
     )
+    for name, why in s["meta"].get("skipped_objects", {}).items():
+        print(f"skipped {name}: {why}", file=sys.stderr)
     t = s["table_5_1"]
     print(f"{s['successes']}/{s['trials']} trials succeeded ({s['success_rate']:.3f}); lifted {s['lifted_rate']:.3f}")
     print(

@@ -680,6 +680,9 @@ def _household_object(name: str, settings: CoacdSettings) -> SimObject:
     )
 
 
+MAX_OBJECT_EXTENT = 2.0  # m: a larger object file is in the wrong units (a tabletop harness)
+
+
 @lru_cache(maxsize=64)
 def _load_cached(name: str, settings: CoacdSettings) -> SimObject:
     if name.startswith(household.HOUSEHOLD_PREFIX):
@@ -731,6 +734,12 @@ def _load_cached(name: str, settings: CoacdSettings) -> SimObject:
     if not (mass > 0 and math.isfinite(mass)):
         raise ObjectError(f"object {name!r} has no positive mass (volume {volume:.3g} m³)")
     verts = np.concatenate([np.asarray(p.mesh.vertices) for p in parts])
+    extent = float((verts.max(axis=0) - verts.min(axis=0)).max())
+    if extent > MAX_OBJECT_EXTENT:
+        raise ObjectError(
+            f"object {source.name} is {extent:.1f} m across: is the mesh in millimetres ({extent / 10:.1f} cm) "
+            f"or centimetres ({extent:.1f} cm)? Objects are in metres; scale the mesh (a URDF's <mesh scale=\"0.001 0.001 0.001\"/>)"
+        )
     return SimObject(
         name=name,
         split=split,

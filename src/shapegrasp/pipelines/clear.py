@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from shapegrasp.data.objects import load_object, resolve_objects
-from shapegrasp.errors import ConfigError, ShapegraspError
+from shapegrasp.errors import ConfigError, ObjectError, ShapegraspError
 from shapegrasp.jsonsafe import dumps, finite
 from shapegrasp.pipelines.eval import _default_workers, check_run_file, gripper_ranking, prepare_object, read_records
 from shapegrasp.sim.camera import CameraConfig, render_depth
@@ -486,13 +486,15 @@ def run_clear(
     out.mkdir(parents=True, exist_ok=True)
     objects = resolve_objects(config.objects)
     check_run_file(out, config.identity(), objects, version=RUN_VERSION, kind="clear")
-    runnable = []
+    runnable, first_error = [], ""
     for name in objects:
         try:
             load_object(name)
             runnable.append(name)
-        except ShapegraspError:
-            pass  # broken library files are not drawn
+        except ShapegraspError as e:  # broken files are not drawn
+            first_error = first_error or str(e)
+    if not runnable:
+        raise ObjectError(f"none of the {len(objects)} objects can be loaded ({first_error})")
     if planner is None:
         planner = LibraryClearPlanner(method=config.method, device=config.device, config=config.planner)
     gripper = load_gripper(config.gripper)

@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from shapegrasp.data.objects import fit_scale, load_object, object_split, resolve_objects
-from shapegrasp.errors import ConfigError, ShapegraspError
+from shapegrasp.errors import ConfigError, ObjectError, ShapegraspError
 from shapegrasp.jsonsafe import dumps, finite
 from shapegrasp.reports.summary import write_summary
 from shapegrasp.sim.camera import CameraConfig, full_cloud, render_depth
@@ -640,7 +640,8 @@ def run_eval(
     out.mkdir(parents=True, exist_ok=True)
     objects = resolve_objects(config.objects)
     check_run_file(out, config.identity(), objects)
-    # Broken library files (random_urdfs/168 has only NaN vertices) are skipped, not scored.
+    # Broken files (random_urdfs/168 has only NaN vertices; a user's mesh in millimetres) are
+    # skipped and reported, not scored: one bad file does not stop a batch. With none left, say why.
     skipped: dict[str, str] = {}
     for name in objects:
         try:
@@ -648,6 +649,8 @@ def run_eval(
         except ShapegraspError as e:
             skipped[name] = str(e)
     runnable = [o for o in objects if o not in skipped]
+    if not runnable:
+        raise ObjectError(f"none of the {len(objects)} objects can be loaded ({next(iter(skipped.values()))})")
     planner = planner if planner is not None else make_planner(config)
     from shapegrasp.grippers import load_gripper
 
