@@ -138,6 +138,35 @@ def test_user_obj_with_groups_is_taken_as_decomposed(tmp_path):
     assert obj.mass_source == "density" and obj.mass == pytest.approx(objlib.DEFAULT_DENSITY * obj.volume)
 
 
+def test_a_concave_group_is_decomposed_not_filled(tmp_path, monkeypatch):
+    """A scan exported in parts: a cup (concave) and a box (convex) as two 'o' groups. The box
+    stays one piece; the cup is decomposed, so its inside stays empty (its hull would fill it)."""
+    monkeypatch.setenv("SHAPEGRASP_CACHE", str(tmp_path / "cache"))
+    outer = trimesh.creation.cylinder(radius=0.04, height=0.06, sections=24)
+    inner = trimesh.creation.cylinder(radius=0.034, height=0.06, sections=24)
+    inner.apply_translation([0, 0, 0.006])
+    cup = outer.difference(inner)
+    box = trimesh.creation.box([0.03, 0.03, 0.03])
+    box.apply_translation([0.1, 0, 0])
+    lines, base = [], 1
+    for name, m in (("cup", cup), ("box", box)):
+        lines.append(f"o {name}")
+        lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in m.vertices]
+        lines += [f"f {a + base} {b + base} {c + base}" for a, b, c in m.faces]
+        base += len(m.vertices)
+    path = tmp_path / "scan_parts.obj"
+    path.write_text("\n".join(lines) + "\n")
+    obj = load_object(str(path))
+    assert obj.decomposition == "groups+coacd" and len(obj.parts) > 2
+
+    def solid_at(x):  # inside one of the convex pieces
+        return any(np.all(p.mesh.face_normals @ x - np.einsum("ij,ij->i", p.mesh.face_normals, p.mesh.triangles_center) < 0) for p in obj.parts)
+
+    assert not solid_at(np.array([0.0, 0.0, 0.01]))  # above the cup's 6 mm floor, within its wall
+    assert solid_at(np.array([0.0, 0.0, -0.027]))  # its floor
+    assert solid_at(np.array([0.1, 0.0, 0.0]))  # the box
+
+
 def test_user_convex_stl_is_one_piece(tmp_path):
     path = tmp_path / "box.stl"
     trimesh.creation.box(extents=(0.03, 0.04, 0.05)).export(path)

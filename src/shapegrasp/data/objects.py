@@ -445,8 +445,10 @@ def _clean(verts: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
     return m
 
 
-def _is_convex(verts: np.ndarray, faces: np.ndarray, hull: trimesh.Trimesh, tol: float = 0.03) -> bool:
-    """Whether a single-group mesh is (nearly) its own convex hull."""
+def _is_convex(verts: np.ndarray, faces: np.ndarray, hull: trimesh.Trimesh, tol: float = 0.03, depth_tol: float = 0.005) -> bool:
+    """Whether a mesh is (nearly) its own convex hull: a closed one fills at least ``1 − tol`` of
+    the hull's volume; no point of an open one lies deeper inside the hull than ``depth_tol`` of
+    its diagonal."""
     m = _clean(verts, faces)
     if m.is_watertight and m.volume > 0:
         return m.volume >= (1.0 - tol) * hull.volume
@@ -459,7 +461,7 @@ def _is_convex(verts: np.ndarray, faces: np.ndarray, hull: trimesh.Trimesh, tol:
         pts = np.concatenate([pts, np.asarray(trimesh.sample.sample_surface(m, 1000, seed=0)[0])])
     depth = -(pts @ n.T - d).max(axis=1)  # distance inside the hull, >= 0
     diag = float(np.linalg.norm(hull.extents))
-    return bool(depth.max() <= 0.005 * diag)
+    return bool(depth.max() <= depth_tol * diag)
 
 
 def _coacd_parts(path: Path, verts: np.ndarray, faces: np.ndarray, settings: CoacdSettings) -> list[trimesh.Trimesh]:
@@ -520,18 +522,38 @@ def coacd_pieces(
     return parts
 
 
+# A group of a multi-group mesh is used as its hull unless it is clearly concave: pybullet's
+# pieces are nearly convex (mug_col.obj's handle pieces fill 75-91 % of their hulls), a bowl or a
+# cup body exported as one group fills a third or less.
+GROUP_CONCAVITY = 0.3  # hull when the closed group fills at least 70 % of its hull's volume
+GROUP_DEPTH = 0.1  # or, when open, when no part of it lies deeper inside than 10 % of the diagonal
+
+
 def _mesh_parts(path: Path, scale: np.ndarray, settings: CoacdSettings) -> tuple[list[ObjectPart], str]:
     """Convex pieces of a mesh file (source frame, scaled per axis)."""
     groups = _read_mesh_groups(path)
     if len(groups) >= 2:
-        parts = []
-        for v, _ in groups:
+        # Several groups are taken as a decomposition (pybullet's objects are written that way);
+        # a group that is not convex (a scan exported in parts, a bowl as one of them) is
+        # decomposed itself rather than filled in by its hull.
+        parts, decomposed = [], False
+        for i, (v, f) in enumerate(groups):
             h = _hull(v * scale)
-            if h is not None:
+            if h is None:
+                continue
+            if _is_convex(v * scale, f, h, tol=GROUP_CONCAVITY, depth_tol=GROUP_DEPTH):
                 parts.append(ObjectPart("mesh", h))
+                continue
+            decomposed = True
+            clean = _clean(v, f)
+            source = path.read_bytes() + f"\ngroup {i}".encode()
+            for q in coacd_pieces(source, f"{path.stem}-g{i}", np.asarray(clean.vertices), np.asarray(clean.faces), settings, str(path)):
+                q = q.copy()
+                q.apply_transform(np.diag([*scale, 1.0]))
+                parts.append(ObjectPart("mesh", q))
         if not parts:
             raise ObjectError(f"object mesh {path} has no usable geometry (every group is flat or degenerate)")
-        return parts, "groups"
+        return parts, "groups+coacd" if decomposed else "groups"
     v, f = groups[0]
     h = _hull(v * scale)
     if h is None:
