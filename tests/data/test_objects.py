@@ -206,6 +206,24 @@ def test_user_urdf_with_primitive(tmp_path):
 
 
 @pytest.mark.parametrize(
+    "uri",
+    ["package://my_objects/meshes/can.stl", "file://{root}/my_objects/meshes/can.stl", "../meshes/can.stl", "{root}/my_objects/meshes/can.stl"],
+)
+def test_urdf_mesh_uris_of_a_ros_package(tmp_path, uri):
+    """A URDF in PKG/urdf/ naming its mesh as package://PKG/meshes/..., file://, relative or absolute."""
+    meshes, urdfs = tmp_path / "my_objects" / "meshes", tmp_path / "my_objects" / "urdf"
+    meshes.mkdir(parents=True)
+    urdfs.mkdir()
+    trimesh.creation.cylinder(radius=0.033, height=0.12, sections=32).export(meshes / "can.stl")
+    (urdfs / "can.urdf").write_text(
+        f"""<robot name="can"><link name="base"><inertial><mass value="0.35"/></inertial>
+        <collision><geometry><mesh filename="{uri.format(root=tmp_path)}"/></geometry></collision></link></robot>"""
+    )
+    obj = load_object(str(urdfs / "can.urdf"))
+    assert obj.mass == pytest.approx(0.35) and obj.extents == pytest.approx([0.066, 0.066, 0.12], abs=1e-3)
+
+
+@pytest.mark.parametrize(
     "filename, content, match",
     [
         ("empty.obj", b"", "empty"),

@@ -598,6 +598,20 @@ def _primitive_part(kind: str, size: tuple[float, ...], T: np.ndarray) -> Object
     return ObjectPart(kind, m, tuple(float(v) for v in size), tuple(_matrix_to_pose(T)))
 
 
+def _mesh_path(urdf: Path, uri: str) -> Path:
+    """The file a URDF's mesh ``filename`` names: a path relative to the URDF, an absolute one,
+    ``file://...``, or ``package://PKG/REST``, looked for under the ancestor folder named PKG (a ROS
+    package: ``PKG/urdf/x.urdf`` naming ``package://PKG/meshes/x.obj``), else beside the URDF."""
+    if uri.startswith("file://"):
+        uri = uri[len("file://") :]
+    if uri.startswith("package://"):
+        pkg, _, rest = uri[len("package://") :].partition("/")
+        candidates = [a / rest for a in urdf.resolve().parents if a.name == pkg]
+        candidates += [urdf.parent / pkg / rest, urdf.parent / rest]
+        return next((c for c in candidates if c.is_file()), candidates[-2])
+    return Path(uri) if Path(uri).is_absolute() else urdf.parent / uri
+
+
 def _urdf_parts(path: Path, settings: CoacdSettings) -> tuple[list[ObjectPart], str, float | None]:
     try:
         root = ET.parse(path).getroot()
@@ -630,9 +644,8 @@ def _urdf_parts(path: Path, settings: CoacdSettings) -> tuple[list[ObjectPart], 
                 continue
             g = geo[0]
             if g.tag == "mesh":
-                fname = (g.get("filename") or "").replace("package://", "")
                 scale = _floats(g.get("scale"), 3, 1.0)
-                mesh_path = (path.parent / fname) if not Path(fname).is_absolute() else Path(fname)
+                mesh_path = _mesh_path(path, g.get("filename") or "")
                 mparts, how = _mesh_parts(mesh_path, scale, settings)
                 parts += [p.transformed(T) for p in mparts]
                 kinds.add(how)
