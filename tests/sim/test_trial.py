@@ -43,6 +43,37 @@ def test_obvious_topdown_grasp_on_a_box_holds(box_scene, sim_gripper):
     assert r.object_shift_approach < 0.005
 
 
+@pytest.mark.parametrize("width", [0.02, 0.05])
+def test_the_franka_squeezes_with_its_description_force_not_the_urdf_effort(width, box_scene, sim_gripper):
+    """The Panda URDF gives its finger joint a 20 N effort, which MuJoCo applies as a joint-level
+    actuator force limit; the hand's is the description's 70 N (harness version 2). Closed on a box
+    2 or 5 cm thick, each finger presses with 20-30 N (the servo's 1000 N/m towards −0.03 m; with
+    the URDF's cap it was 10 N)."""
+    import mujoco
+
+    from shapegrasp.sim.scene import HARNESS_VERSION
+
+    scene, g = box_scene("franka", extents=(0.05, width, 0.05)), sim_gripper("franka")
+    m, d = scene.model, scene.data
+    j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "hand/panda_finger_joint1")
+    assert HARNESS_VERSION >= 2 and m.jnt_actfrclimited[j] and list(m.jnt_actfrcrange[j]) == [-70.0, 70.0]
+    pose, joints = _topdown(g, 0.012)
+    r = run_trial(scene, pose, joints, yaw_deg=0.0)
+    assert r.success, (r.failure, r.detail)
+    normal = {}
+    f6 = np.zeros(6)
+    for i in range(d.ncon):
+        c = d.contact[i]
+        bodies = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[gid]) for gid in (c.geom1, c.geom2)}
+        if "object" in bodies:
+            mujoco.mj_contactForce(m, d, i, f6)
+            finger = next(iter(bodies - {"object"}))
+            normal[finger] = normal.get(finger, 0.0) + f6[0]
+    assert set(normal) >= {"hand/panda_leftfinger", "hand/panda_rightfinger"}
+    for finger in ("hand/panda_leftfinger", "hand/panda_rightfinger"):
+        assert 15.0 < normal[finger] < 40.0, normal
+
+
 @pytest.mark.slow
 def test_obvious_topdown_grasp_holds_in_nine_of_ten_perturbations(box_scene, sim_gripper):
     scene, g = box_scene("franka"), sim_gripper("franka")

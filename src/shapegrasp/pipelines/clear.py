@@ -48,7 +48,7 @@ from shapegrasp.errors import ConfigError, ObjectError, ShapegraspError
 from shapegrasp.jsonsafe import dumps, finite
 from shapegrasp.pipelines.eval import _default_workers, check_run_file, gripper_ranking, prepare_object, read_records
 from shapegrasp.sim.camera import CameraConfig, render_depth
-from shapegrasp.sim.scene import Scene, SimConfig
+from shapegrasp.sim.scene import HARNESS_VERSION, Scene, SimConfig
 from shapegrasp.sim.trial import TrialConfig, run_trial
 
 __all__ = [
@@ -117,6 +117,7 @@ class ClearConfig:
         d = asdict(self)
         d.pop("device")
         d["gripper_ranking"] = gripper_ranking(self.gripper)
+        d["harness"] = HARNESS_VERSION
         return json.loads(json.dumps(d))
 
 

@@ -60,6 +60,9 @@ class DatagenConfig:
         d["yaws"] = [float(v) for v in self.yaws]
         d["elevations"] = [float(v) for v in self.elevations]
         d["sources"] = [[str(k), float(v)] for k, v in self.sources]
+        from shapegrasp.sim.scene import HARNESS_VERSION
+
+        d["harness"] = HARNESS_VERSION
         return json.loads(json.dumps(d))
 
     def budget(self) -> list[tuple[str, int]]:

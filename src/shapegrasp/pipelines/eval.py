@@ -55,7 +55,7 @@ from shapegrasp.errors import ConfigError, ObjectError, ShapegraspError
 from shapegrasp.jsonsafe import dumps, finite
 from shapegrasp.reports.summary import write_summary
 from shapegrasp.sim.camera import CameraConfig, full_cloud, render_depth
-from shapegrasp.sim.scene import Scene, SimConfig
+from shapegrasp.sim.scene import HARNESS_VERSION, Scene, SimConfig
 from shapegrasp.sim.trial import TrialConfig, run_trial
 
 __all__ = [
@@ -146,6 +146,7 @@ class EvalConfig:
         d["yaws"] = [float(v) for v in self.yaws]
         d["elevations"] = [float(v) for v in self.elevations]
         d["gripper_ranking"] = gripper_ranking(self.gripper)
+        d["harness"] = HARNESS_VERSION
         return json.loads(json.dumps(d))
 
 

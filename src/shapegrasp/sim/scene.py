@@ -81,6 +81,13 @@ _INTEGRATORS = {
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 
 
+# Raised whenever the simulated hand or world changes in a way no config records, so that a
+# resumable run (eval, compare, clear, datagen) is not continued across it. 2: a hand's actuator
+# force limit is its description's, no longer capped by a joint limit of its model file (the
+# Panda URDF's 20 N finger effort held the Franka's squeeze to 10 N per finger, not 20-30 N).
+HARNESS_VERSION = 2
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """Physics settings of the harness (they decide what "holds" means; see docs/SIMULATION.md)."""
