@@ -2,7 +2,9 @@
 
 ``python -m tests.sim._baseline`` (from the repository root) rewrote ``data/single_object_baseline.json``
 with the code before clutter scenes were added; ``test_clutter.py`` checks that a single-object
-scene still compiles to the same model and gives bit-identical trials and views.
+scene still compiles to the same model and gives bit-identical trials and views. Rewritten once
+since, for harness version 2 (``HARNESS_VERSION``: the Franka's actuator force limit is its
+description's), which changed the trials and nothing else; the snapshot records the version.
 """
 
 from __future__ import annotations
@@ -28,13 +30,14 @@ def snapshot() -> dict:
     from shapegrasp.geometry import quaternion as quat
     from shapegrasp.grippers import load_gripper
     from shapegrasp.sim.camera import CameraConfig, render_depth
-    from shapegrasp.sim.scene import Scene
+    from shapegrasp.sim.scene import HARNESS_VERSION, Scene
     from shapegrasp.sim.trial import TrialConfig, run_trial
 
     g = load_gripper("franka")
     scene = Scene(make_box((0.05, 0.04, 0.05), 0.1), g)
     m = scene.model
     out: dict = {
+        "harness": HARNESS_VERSION,
         "sizes": [int(m.nbody), int(m.ngeom), int(m.nq), int(m.nv), int(m.nu), int(m.neq), int(m.nmesh)],
         "geom_names": [m.geom(i).name for i in range(m.ngeom)],
         "body_names": [m.body(i).name for i in range(m.nbody)],
@@ -66,5 +69,9 @@ def snapshot() -> dict:
 if __name__ == "__main__":
     mujoco.set_mju_user_warning(lambda msg: None)
     BASELINE.parent.mkdir(exist_ok=True)
-    BASELINE.write_text(json.dumps(snapshot(), indent=1))
+    snap = snapshot()
+    for t in snap["trials"]:  # recorded since clutter scenes; a single object has no neighbour (the test checks both)
+        t.pop("neighbour_shift", None)
+        t.pop("neighbour_moved", None)
+    BASELINE.write_text(json.dumps(snap, indent=1))
     print(f"wrote {BASELINE}")

@@ -51,7 +51,7 @@ def test_single_object_scene_trials_and_views_are_unchanged():
     mujoco.set_mju_user_warning(lambda msg: None)
     old = json.loads(BASELINE.read_text())
     new = snapshot()
-    for k in ("sizes", "geom_names", "body_names", "model", "views"):
+    for k in ("harness", "sizes", "geom_names", "body_names", "model", "views"):
         assert new[k] == old[k], k
     for a, b in zip(new["trials"], old["trials"]):
         assert a.pop("neighbour_shift") == 0.0 and a.pop("neighbour_moved") is False
