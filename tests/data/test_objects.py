@@ -160,7 +160,9 @@ def test_a_concave_group_is_decomposed_not_filled(tmp_path, monkeypatch):
     assert obj.decomposition == "groups+coacd" and len(obj.parts) > 2
 
     def solid_at(x):  # inside one of the convex pieces
-        return any(np.all(p.mesh.face_normals @ x - np.einsum("ij,ij->i", p.mesh.face_normals, p.mesh.triangles_center) < 0) for p in obj.parts)
+        return any(
+            np.all(p.mesh.face_normals @ x - np.einsum("ij,ij->i", p.mesh.face_normals, p.mesh.triangles_center) < 0) for p in obj.parts
+        )
 
     assert not solid_at(np.array([0.0, 0.0, 0.01]))  # above the cup's 6 mm floor, within its wall
     assert solid_at(np.array([0.0, 0.0, -0.027]))  # its floor
@@ -207,7 +209,12 @@ def test_user_urdf_with_primitive(tmp_path):
 
 @pytest.mark.parametrize(
     "uri",
-    ["package://my_objects/meshes/can.stl", "file://{root}/my_objects/meshes/can.stl", "../meshes/can.stl", "{root}/my_objects/meshes/can.stl"],
+    [
+        "package://my_objects/meshes/can.stl",
+        "file://{root}/my_objects/meshes/can.stl",
+        "../meshes/can.stl",
+        "{root}/my_objects/meshes/can.stl",
+    ],
 )
 def test_urdf_mesh_uris_of_a_ros_package(tmp_path, uri):
     """A URDF in PKG/urdf/ naming its mesh as package://PKG/meshes/..., file://, relative or absolute."""

@@ -43,7 +43,13 @@ def test_fine_tuning_starts_where_the_initial_model_ended(tmp_path, one_thread):
     _, saved = load_checkpoint(tmp_path / "tuned")
     assert saved["training"]["config"]["init"] == str(tmp_path / "first")
     with pytest.raises(ConfigError, match="architecture of the initial model"):
-        train(views, g, replace(cfg, epochs=1, init=str(tmp_path / "first"), model=replace(SMALL, variant="local")), tmp_path / "x", progress=False)
+        train(
+            views,
+            g,
+            replace(cfg, epochs=1, init=str(tmp_path / "first"), model=replace(SMALL, variant="local")),
+            tmp_path / "x",
+            progress=False,
+        )
 
 
 def test_train_cli_fine_tunes_the_shipped_model(tmp_path, capsys):

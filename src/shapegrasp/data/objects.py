@@ -773,7 +773,7 @@ def _load_cached(name: str, settings: CoacdSettings) -> SimObject:
     if extent > MAX_OBJECT_EXTENT:
         raise ObjectError(
             f"object {source.name} is {extent:.1f} m across: is the mesh in millimetres ({extent / 10:.1f} cm) "
-            f"or centimetres ({extent:.1f} cm)? Objects are in metres; scale the mesh (a URDF's <mesh scale=\"0.001 0.001 0.001\"/>)"
+            f'or centimetres ({extent:.1f} cm)? Objects are in metres; scale the mesh (a URDF\'s <mesh scale="0.001 0.001 0.001"/>)'
         )
     return SimObject(
         name=name,
