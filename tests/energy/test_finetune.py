@@ -7,7 +7,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-import torch
 
 from shapegrasp.cli.main import main
 from shapegrasp.energy.checkpoint import load_checkpoint, pretrained_path
@@ -19,14 +18,6 @@ from shapegrasp.pipelines.train import TrainConfig, train
 from .test_model import SMALL, synthetic_views
 
 SAMPLE = Path(__file__).parent / "data" / "household_val_sample.h5"
-
-
-@pytest.fixture
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def test_fine_tuning_starts_where_the_initial_model_ended(tmp_path, one_thread):

@@ -66,16 +66,6 @@ def test_without_the_gripper_cloud_the_energy_sees_object_and_pose_only(variant)
     assert torch.equal(E, E1)
 
 
-@pytest.fixture
-def one_thread():
-    """One torch thread for a test, restored after: the tiny model's batches are too small to gain
-    from a second thread, and when the other core is busy two threads are several times slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def test_training_without_the_gripper_cloud_lowers_the_loss(tmp_path, one_thread):
     views, g = synthetic_views(8)
     cfg = TrainConfig(
