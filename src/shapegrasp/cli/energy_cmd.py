@@ -146,7 +146,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from shapegrasp.pipelines.dataset import PairConfig, load_views
     from shapegrasp.pipelines.train import TrainConfig, train
 
-    model_cfg = _model_config(args) if args.init in (None, "pretrained") else _init_config(args, Path(args.init))
+    model_cfg = None if args.init else _model_config(args)  # with --init: the initial model's, once the gripper is known
     only = None
     if args.objects:
         from shapegrasp.data.objects import resolve_objects
@@ -221,9 +221,9 @@ def _model_config(args: argparse.Namespace) -> EnergyModelConfig:
     return EnergyModelConfig(**kw)
 
 
-def _init_config(args: argparse.Namespace, folder: Path, gripper: str | None = None) -> EnergyModelConfig:
-    """The architecture of the ``--init`` model (checked against ``gripper`` when given); the
-    architecture options may only repeat it."""
+def _init_config(args: argparse.Namespace, folder: Path, gripper: str) -> EnergyModelConfig:
+    """The architecture of the ``--init`` model (trained for ``gripper``); the architecture
+    options may only repeat it."""
     from shapegrasp.energy.checkpoint import load_checkpoint
 
     cfg = load_checkpoint(folder, gripper=gripper)[0].config

@@ -464,9 +464,23 @@ def _is_convex(verts: np.ndarray, faces: np.ndarray, hull: trimesh.Trimesh, tol:
     return bool(depth.max() <= depth_tol * diag)
 
 
-def _coacd_parts(path: Path, verts: np.ndarray, faces: np.ndarray, settings: CoacdSettings) -> list[trimesh.Trimesh]:
-    """CoACD pieces of a mesh file, cached on disk by file hash + settings."""
-    return coacd_pieces(path.read_bytes(), path.stem, verts, faces, settings, where=str(path))
+def _coacd_parts(
+    path: Path, verts: np.ndarray, faces: np.ndarray, scale: np.ndarray, settings: CoacdSettings, group: int | None = None
+) -> list[ObjectPart]:
+    """CoACD pieces of a mesh file (or of its group ``group``), cached on disk by file hash, group
+    and settings, then scaled per axis. CoACD runs on the file's own geometry so that one cache
+    entry serves every scale; scaling the pieces afterwards keeps them convex."""
+    source, stem = path.read_bytes(), path.stem
+    if group is not None:
+        source, stem = source + f"\ngroup {group}".encode(), f"{stem}-g{group}"
+    clean = _clean(verts, faces)
+    S = np.diag([*scale, 1.0])
+    pieces = []
+    for p in coacd_pieces(source, stem, np.asarray(clean.vertices), np.asarray(clean.faces), settings, where=str(path)):
+        q = p.copy()
+        q.apply_transform(S)
+        pieces.append(ObjectPart("mesh", q))
+    return pieces
 
 
 def coacd_pieces(
@@ -545,12 +559,7 @@ def _mesh_parts(path: Path, scale: np.ndarray, settings: CoacdSettings) -> tuple
                 parts.append(ObjectPart("mesh", h))
                 continue
             decomposed = True
-            clean = _clean(v, f)
-            source = path.read_bytes() + f"\ngroup {i}".encode()
-            for q in coacd_pieces(source, f"{path.stem}-g{i}", np.asarray(clean.vertices), np.asarray(clean.faces), settings, str(path)):
-                q = q.copy()
-                q.apply_transform(np.diag([*scale, 1.0]))
-                parts.append(ObjectPart("mesh", q))
+            parts += _coacd_parts(path, v, f, scale, settings, group=i)
         if not parts:
             raise ObjectError(f"object mesh {path} has no usable geometry (every group is flat or degenerate)")
         return parts, "groups+coacd" if decomposed else "groups"
@@ -560,16 +569,7 @@ def _mesh_parts(path: Path, scale: np.ndarray, settings: CoacdSettings) -> tuple
         raise ObjectError(f"object mesh {path} has no usable geometry (flat or degenerate)")
     if _is_convex(v * scale, f, h):
         return [ObjectPart("mesh", h)], "convex"
-    # CoACD runs on the file's own geometry so that one cache entry serves every scale; scaling
-    # the pieces afterwards keeps them convex.
-    S = np.diag([*scale, 1.0])
-    clean = _clean(v, f)
-    pieces = []
-    for p in _coacd_parts(path, np.asarray(clean.vertices), np.asarray(clean.faces), settings):
-        q = p.copy()
-        q.apply_transform(S)
-        pieces.append(ObjectPart("mesh", q))
-    return pieces, "coacd"
+    return _coacd_parts(path, v, f, scale, settings), "coacd"
 
 
 # ---------------------------------------------------------------------------------------------

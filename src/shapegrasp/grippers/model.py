@@ -261,7 +261,7 @@ def hand_spec(desc: GripperDescription, actuators: bool = True) -> mujoco.MjSpec
             act.ctrllimited = False
             # The description's force limit is the hand's: a joint-level limit from the model file
             # (a URDF's effort, 20 N on the Panda's finger joint) would otherwise cap it silently.
-            joint = next(j for j in spec.joints if j.name == PREFIX + jn)
+            joint = spec.joint(PREFIX + jn)
             joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
             joint.actfrcrange = [-desc.actuation.force_limit, desc.actuation.force_limit]
         for j in spec.joints:
