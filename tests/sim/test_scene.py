@@ -160,6 +160,40 @@ def test_settle_rests_on_the_table_at_the_yaw(yaw, sim_gripper):
     assert scene.settle(yaw) is st  # cached
 
 
+def _rocking_blob(path: Path) -> Path:
+    """A rounded, irregular blob (a fruit-like scan): it has no rolling resistance to stop it, so
+    without damping it rocks about its resting pose for longer than the settle's 2 s."""
+    b = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    d = b.vertices / np.linalg.norm(b.vertices, axis=1, keepdims=True)
+    f = 1 + 0.08 * np.sin(3 * d[:, 0] + 1) * np.cos(2 * d[:, 1] + 2) + 0.05 * d[:, 2] ** 2
+    b.vertices = d * 0.04 * f[:, None]
+    b.export(path)
+    return path
+
+
+def test_a_rocking_object_is_settled_at_rest_by_damping(tmp_path, sim_gripper):
+    obj = load_object(str(_rocking_blob(tmp_path / "blob.obj")))
+    plain = Scene(obj, sim_gripper("franka"), SimConfig(settle_damped_time=0.0))
+    assert not plain.settle(0.0).at_rest  # the undamped settle gives up with the blob still rocking
+    scene = Scene(obj, sim_gripper("franka"))
+    st = scene.settle(0.0)
+    assert st.at_rest and st.stable and st.settle_time > scene.config.settle_max_time
+    assert not scene.model.dof_damping[scene.obj_vadr : scene.obj_vadr + 6].any()  # the damping is gone once settled
+    p0 = scene.object_pose().copy()
+    mujoco.mj_step(scene.model, scene.data, nstep=int(1.0 / scene.config.timestep))
+    p1 = scene.object_pose()
+    assert np.linalg.norm(p1[:3] - p0[:3]) < 1e-3 and math.degrees(quat.geodesic_angle(p0[3:], p1[3:])) < 1.0  # and it stays put
+
+
+def test_an_object_at_rest_in_time_is_settled_without_damping(sim_gripper):
+    """The damped phase only starts after ``settle_max_time``: what rests in time settles as before."""
+    obj = load_object("random_urdfs/003")
+    a = Scene(obj, sim_gripper("franka")).settle(90.0)
+    b = Scene(obj, sim_gripper("franka"), SimConfig(settle_damped_time=0.0)).settle(90.0)
+    assert a.settle_time == b.settle_time <= SimConfig().settle_max_time
+    assert np.array_equal(a.state, b.state)
+
+
 def test_settle_turns_a_box_by_the_yaw(sim_gripper):
     scene = Scene(make_box((0.08, 0.03, 0.02)), sim_gripper("franka"))
     for yaw in (0.0, 90.0, 180.0, 270.0):

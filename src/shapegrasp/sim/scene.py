@@ -125,6 +125,8 @@ class SimConfig:
     settle_lin_vel: float = 0.003  # m/s, the object is at rest below this speed ...
     settle_ang_vel: float = 0.03  # rad/s, ... and this angular speed ...
     settle_window: float = 0.1  # s, ... for this long
+    settle_damped_time: float = 3.0  # s: an object still moving after settle_max_time (a blob that rocks, never at rest on a frictionless roll) settles this much longer under viscous damping (0: off)
+    settle_damping: float = 20.0  # 1/s: that damping, per unit of each object's mass (linear) and rotational inertia (angular)
     drop_clearance: float = 0.002  # m, gap between the object's lowest point and the table at the drop
     park_position: tuple[float, float, float] = (0.0, 0.0, 1.5)  # m, where the hand waits (out of view)
     table_half_size: float = 1.0  # m, half side of the table plane (its collisions are infinite)
@@ -684,7 +686,29 @@ class Scene:
 
     def _settle_loop(self, max_time: float) -> tuple[float, bool, bool]:
         """Step until every object's speed stays below the rest thresholds for ``settle_window``
-        (at most ``max_time``); then zero the velocities. Returns (time, at rest, stable)."""
+        (at most ``max_time``); then zero the velocities. Returns (time, at rest, stable).
+
+        Objects still moving then settle up to ``settle_damped_time`` longer with viscous damping
+        on their free joints (removed afterwards): without rolling resistance an irregular, rounded
+        object (a fruit, a scanned blob) rocks about its resting pose for ever, and every trial would
+        start with the object in motion. Objects at rest within ``max_time`` never see it, so their
+        settled states are the same as without it."""
+        time_s, at_rest, stable = self._step_to_rest(max_time)
+        cfg, m = self.config, self.model
+        if at_rest or not stable or cfg.settle_damped_time <= 0 or cfg.settle_damping <= 0:
+            return time_s, at_rest, stable
+        saved = m.dof_damping.copy()
+        for k in range(self.n_objects):
+            b, va = int(self.object_ids[k]), int(self.objects_vadr[k])
+            m.dof_damping[va : va + 3] = cfg.settle_damping * float(m.body_subtreemass[b])
+            m.dof_damping[va + 3 : va + 6] = cfg.settle_damping * float(m.body_inertia[b].mean())  # isotropic: whatever the inertia's frame
+        try:
+            extra, at_rest, stable = self._step_to_rest(cfg.settle_damped_time)
+        finally:
+            m.dof_damping[:] = saved
+        return time_s + extra, at_rest, stable
+
+    def _step_to_rest(self, max_time: float) -> tuple[float, bool, bool]:
         cfg, m, d = self.config, self.model, self.data
         steps_window = max(1, int(round(cfg.settle_window / cfg.timestep)))
         chunk = 10
