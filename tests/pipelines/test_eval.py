@@ -56,8 +56,11 @@ def test_small_run_writes_records_and_summaries(tmp_path):
         "survived_shake",
         "failure",
         "sim",
+        "settle_time",
+        "settled_at_rest",
     ):
         assert k in r, k
+    assert all(r["settled_at_rest"] for r in recs)  # its objects rest in time
     assert r["scale"] == 1.0 and r["fits_unscaled"] is True and r["mass"] == pytest.approx(0.1)
     assert s["success_rate"] == 1.0  # top-down on a 5 cm cube from its full cloud
     assert s["table_5_1"]["groups"] == 2 and s["table_5_1"]["mean"] == 1.0
@@ -208,6 +211,13 @@ def test_groups_and_summary():
     assert json.loads(dumps(s)) == s.to_dict() and list(s.to_dict()) == list(s)
     with pytest.raises(KeyError):
         s["no such statistic"]
+    assert s["not_at_rest"] == {}
+    recs[3]["settled_at_rest"] = False  # a trial whose object was still moving: counted and shown
+    s = summarize(recs)
+    assert s["not_at_rest"] == {"b": 1}
+    from shapegrasp.reports.markdown import eval_markdown
+
+    assert "1 trial started with the object still moving" in eval_markdown(s)
 
 
 def test_broken_objects_are_skipped_and_reported(tmp_path):

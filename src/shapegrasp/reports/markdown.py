@@ -28,6 +28,13 @@ def eval_markdown(s) -> str:
         f"(lifted {s['lifted_rate']:.3f}, held 5 s {s['held_rate']:.3f})",
         "",
     ]
+    moving = s.get("not_at_rest") or {}
+    if moving:
+        lines += [
+            f"**{sum(moving.values())} trial{'s' if sum(moving.values()) != 1 else ''} started with the object still moving** (not at rest after the damped settle; "
+            "their outcomes say little about the grasp): " + ", ".join(f"{k} ({v})" for k, v in moving.items()),
+            "",
+        ]
     cl = s.get("clutter")
     if cl:
         lines += [

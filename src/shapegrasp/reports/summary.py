@@ -85,6 +85,7 @@ class EvalSummary(FieldMapping):
     sim_wall_time_s: dict[str, float]
     objects_fit_unscaled: int = field(default=0)
     clutter: dict[str, Any] | None = field(default=None)  # neighbour collisions and moves (None unless a clutter run)
+    not_at_rest: dict[str, int] = field(default_factory=dict)  # object -> trials that started with it still moving after the settle
 
 
 def group_key(rec: dict[str, Any], with_elevation: bool) -> str:
@@ -181,6 +182,7 @@ def summarize(records: list[dict[str, Any]], meta: dict[str, Any] | None = None)
         sim_wall_time_s=_stats([(r.get("sim") or {}).get("wall_time") for r in records if r.get("sim")]),
         objects_fit_unscaled=int(sum(1 for v in per_object.values() if v["fits_unscaled"])),
         clutter=clutter_stats(records),
+        not_at_rest=dict(sorted(Counter(r["object"] for r in records if r.get("settled_at_rest") is False).items())),
     )
 
 

@@ -141,6 +141,10 @@ class SimConfig:
             raise ConfigError(f"SimConfig.timestep must be within [0.0001, 0.02] s, got {self.timestep}")
         if self.finger_condim not in (1, 3, 4, 6) or self.table_condim not in (1, 3, 4, 6):
             raise ConfigError("SimConfig condim values must be 1, 3, 4 or 6")
+        if not (self.settle_damped_time >= 0 and self.settle_damping >= 0):
+            raise ConfigError(
+                f"SimConfig.settle_damped_time and settle_damping must be >= 0, got {self.settle_damped_time} and {self.settle_damping}"
+            )
 
     def to_dict(self) -> dict:
         return asdict(self)
