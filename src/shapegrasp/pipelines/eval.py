@@ -381,7 +381,6 @@ class _Worker:
         if not clutter:
             settled = scene.reset(spec.yaw)
             rec["settled_pose"] = [round(float(v), 6) for v in settled.object_pose]
-            rec["settle_time"], rec["settled_at_rest"] = round(float(settled.settle_time), 3), bool(settled.at_rest)
         else:
             seed = layout_seed(cfg, spec.scene, spec.yaw)
             try:
@@ -392,7 +391,8 @@ class _Worker:
             scene.select_target(spec.target)
             rec["layout_seed"] = seed
             rec["settled_pose"] = [round(float(v), 6) for v in start.poses[spec.target]]
-            rec["settle_time"], rec["settled_at_rest"] = round(float(start.settle_time), 3), bool(start.at_rest)
+            settled = start
+        rec["settle_time"], rec["settled_at_rest"] = round(float(settled.settle_time), 3), bool(settled.at_rest)
         tp = None
         if cfg.view == "partial":
             cam = cfg.camera

@@ -30,8 +30,9 @@ def eval_markdown(s) -> str:
     ]
     moving = s.get("not_at_rest") or {}
     if moving:
+        n = sum(moving.values())
         lines += [
-            f"**{sum(moving.values())} trial{'s' if sum(moving.values()) != 1 else ''} started with the object still moving** (not at rest after the damped settle; "
+            f"**{n} trial{'s' if n != 1 else ''} started with the object still moving** (not at rest after the damped settle; "
             "their outcomes say little about the grasp): " + ", ".join(f"{k} ({v})" for k, v in moving.items()),
             "",
         ]

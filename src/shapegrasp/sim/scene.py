@@ -702,10 +702,10 @@ class Scene:
         if at_rest or not stable or cfg.settle_damped_time <= 0 or cfg.settle_damping <= 0:
             return time_s, at_rest, stable
         saved = m.dof_damping.copy()
-        for k in range(self.n_objects):
-            b, va = int(self.object_ids[k]), int(self.objects_vadr[k])
-            m.dof_damping[va : va + 3] = cfg.settle_damping * float(m.body_subtreemass[b])
-            m.dof_damping[va + 3 : va + 6] = cfg.settle_damping * float(m.body_inertia[b].mean())  # isotropic: whatever the inertia's frame
+        dofs = self.objects_vadr[:, None] + np.arange(6)  # (K, 6): each object's free joint
+        m.dof_damping[dofs[:, :3]] = cfg.settle_damping * m.body_subtreemass[self.object_ids][:, None]
+        # isotropic on the angular dofs, whatever the frame of the principal inertia
+        m.dof_damping[dofs[:, 3:]] = cfg.settle_damping * m.body_inertia[self.object_ids].mean(axis=1, keepdims=True)
         try:
             extra, at_rest, stable = self._step_to_rest(cfg.settle_damped_time)
         finally:
