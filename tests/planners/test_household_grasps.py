@@ -109,6 +109,8 @@ def test_ranking_puts_the_5mm_match_before_the_40mm_one(box_input, franka):
         theta[2 * k, :3] = torch.as_tensor(first, dtype=pb.dtype)
         theta[2 * k + 1, :3] = torch.as_tensor(second, dtype=pb.dtype)
         theta[2 * k : 2 * k + 2, 3:] = q
+        # the ranking appends its turned candidates to the problem's particles: a fresh one per order
+        pb = problem_for(box_input, franka, cfg, torch.device("cpu"), 0)
         order, ev, _, _ = rank_particles(pb, theta, cfg.w_com, cfg.w_ct, 0, ranking=cfg.ranking)
         rms = ev.matching_error.sqrt()
         i_good = 2 * k if first is t_tcp else 2 * k + 1

@@ -13,7 +13,7 @@ import torch
 from torch import Tensor
 
 from shapegrasp.geometry import quaternion as Q
-from shapegrasp.planners.matching import collide, matching_loss_and_grad
+from shapegrasp.planners.matching import collide, matching_loss_and_grad, matching_loss_and_grad_blocks
 from shapegrasp.planners.problem import Problem
 
 __all__ = ["Step", "evaluate", "sgd_update", "lift_off_table", "hand_min_z", "run_sgd", "SGDLoop", "History"]
@@ -56,15 +56,23 @@ def evaluate(pb: Problem, theta: Tensor, batch_fraction: float, w_com: float, w_
     of each particle's inner-surface points (drawn from the problem's generator).
     """
     J = theta.shape[0]
-    S, w = pb.inner_surface()  # (J, Ns, 3), (J, Ns)
-    if batch_fraction < 1.0:
-        keep = torch.rand(w.shape, generator=pb.generator).to(pb.device) < batch_fraction
-        mb = w * keep
-        w = torch.where(mb.sum(1, keepdim=True) > 0, mb, w)  # never an empty batch
     R = Q.to_rotmat(theta[:, 3:])  # (J, 3, 3), shared by every term below
-    loss, loss_ct, grad = matching_loss_and_grad(
-        theta, S, w, pb.field, pb.com, w_com, w_ct, R, pb.com_radius, pb.viewpoint_t, pb.occluded_weight
-    )
+    blocks = pb.preshape_blocks()
+    keep = None
+    if batch_fraction < 1.0:
+        keep = torch.rand((J, pb.S_tcp.shape[1]), generator=pb.generator).to(pb.device) < batch_fraction
+    if blocks is not None:
+        loss, loss_ct, grad = matching_loss_and_grad_blocks(
+            theta, blocks[0], blocks[1], keep, pb.field, pb.com, w_com, w_ct, R, pb.com_radius, pb.viewpoint_t, pb.occluded_weight
+        )
+    else:
+        S, w = pb.inner_surface()  # (J, Ns, 3), (J, Ns)
+        if keep is not None:
+            mb = w * keep
+            w = torch.where(mb.sum(1, keepdim=True) > 0, mb, w)  # never an empty batch
+        loss, loss_ct, grad = matching_loss_and_grad(
+            theta, S, w, pb.field, pb.com, w_com, w_ct, R, pb.com_radius, pb.viewpoint_t, pb.occluded_weight
+        )
     near = (theta[:, :3] - pb.com).norm(dim=-1) < pb.obj_radius + pb.hand_radius[pb.preshape] + 0.01
     col = collide(theta, pb.preshape, pb.tcp, pb.collision_batch(), pb.sdf, pb.nn, pb.S_grip, active=near, margin=margin, R_all=R)
     colliding = col.colliding

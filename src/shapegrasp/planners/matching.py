@@ -34,6 +34,7 @@ from shapegrasp.geometry.grid import GridSpec
 
 __all__ = [
     "FIELD_MARGIN",
+    "take_flat",
     "ObjectField",
     "StackedField",
     "SweptField",
@@ -41,6 +42,7 @@ __all__ = [
     "shared_points_local",
     "quat_grad_from_moment",
     "matching_loss_and_grad",
+    "matching_loss_and_grad_blocks",
     "pair_grad",
     "CollisionResult",
     "collide",
@@ -49,6 +51,16 @@ __all__ = [
 
 # ---------------------------------------------------------------------------------------------
 # closest-point field of the object cloud
+
+
+def take_flat(values: Tensor, index: Tensor) -> Tensor:
+    """``values.reshape(-1)[index]`` for a 1-D ``values``, in the shape of ``index``.
+
+    The same elements as ``torch.take``, by ``index_select`` on the flat axis: on the CPU that
+    kernel reads a large table (a 12 MB stack of SDF grids) two to five times faster than
+    ``take``, whose element-wise path dominates the collision test's cost otherwise.
+    """
+    return torch.index_select(values, 0, index.reshape(-1)).view(index.shape)
 
 
 class _EDTGrid:
@@ -78,10 +90,13 @@ class _Indexer:
         self.zero = torch.zeros(3, dtype=dtype, device=device)
         # float strides: exact for flat indices below 2**24 (float32) / 2**53 (float64)
         self.strides = torch.tensor([1.0, nx, nx * ny], dtype=dtype, device=device)
+        self.stride_y, self.stride_z = float(nx), float(nx * ny)
 
     def __call__(self, q: Tensor, offset: Tensor | None = None) -> Tensor:
         u = torch.addcmul(self.offset, q, self.scale).round_().clamp_(self.zero, self.upper)
-        flat = u @ self.strides
+        # x + nx y + nx ny z: exact in floating point (integers), and faster than a product with
+        # the strides over 3-wide rows
+        flat = torch.add(u[..., 0], u[..., 1], alpha=self.stride_y).add_(u[..., 2], alpha=self.stride_z)
         if offset is not None:
             flat += offset
         return flat.long()
@@ -121,7 +136,7 @@ class ObjectField:
         )
 
     def nearest_index(self, q: Float[Tensor, "... 3"]) -> Int[Tensor, "..."]:
-        return torch.take(self.index, self._indexer(q))
+        return take_flat(self.index, self._indexer(q))
 
     def nearest(self, q: Float[Tensor, "... 3"]) -> Float[Tensor, "... 3"]:
         """Closest object point of each query point."""
@@ -172,7 +187,7 @@ class StackedField:
     def lookup(self, points_grip: Float[Tensor, "... 3"], preshape: Int[Tensor, "..."]) -> Tensor:
         """Nearest-cell value for points in the gripper frame (clamped to the grid border)."""
         offset = (preshape * self.cells).to(points_grip.dtype)
-        return torch.take(self.values, self.indexer(points_grip.dtype)(points_grip, offset))
+        return take_flat(self.values, self.indexer(points_grip.dtype)(points_grip, offset))
 
     def lookup_frames(
         self, points: Float[Tensor, "M 3"], R: Float[Tensor, "A 3 3"], offset: Float[Tensor, "A 3"], preshape: Int[Tensor, " A"]
@@ -183,17 +198,22 @@ class StackedField:
         One matrix product ``(M, 3) @ (3, 3A)`` with the grid's scale and origin folded into it
         gives every point's cell coordinates in every frame; rounding, clamping and the flat
         index then run over that dense ``(M, 3A)`` block, never over an ``(A, M, 3)`` layout
-        whose 3-wide rows defeat the CPU's vector loops. Returns the values ``(A, M)`` and the
-        unrounded cell coordinates ``(A, M, 3)`` (:meth:`cell_to_frame` turns picked ones back
-        into points), both views of ``(M, A)``-ordered memory.
+        whose 3-wide rows defeat the CPU's vector loops. Returns the values ``(A, M)``, a view
+        of ``(M, A)``-ordered memory, and the unrounded cell coordinates ``(A, M, 3)``
+        (:meth:`cell_to_frame` turns picked ones back into points), a view of ``(M, 3, A)``.
         """
         A, M = R.shape[0], points.shape[0]
+        nx, ny, nz = self.spec.shape
         idx = self.indexer(points.dtype)
-        u = self.frame_cells(points, R, offset)  # (M, 3A)
-        cell = u.round().clamp_(idx.zero.repeat(A), idx.upper.repeat(A))
-        flat = (cell.view(M * A, 3) @ idx.strides).view(M, A) + (preshape * self.cells).to(points.dtype)
-        vals = torch.take(self.values, flat.long())
-        return vals.T, u.view(M, A, 3).permute(1, 0, 2)
+        # planar columns (x of every frame, then y, then z): each coordinate is rounded, clamped
+        # to its own bound and weighted by its stride over a contiguous (M, A) block
+        bias = torch.addcmul(idx.offset, offset, idx.scale).T.reshape(1, 3 * A)
+        u = torch.addmm(bias, points, (R * idx.scale).permute(1, 2, 0).reshape(3, 3 * A))  # (M, 3A)
+        cell = u.round()
+        cx, cy, cz = cell[:, :A].clamp_(0, nx - 1), cell[:, A : 2 * A].clamp_(0, ny - 1), cell[:, 2 * A :].clamp_(0, nz - 1)
+        flat = torch.add(cx, cy, alpha=nx).add_(cz, alpha=nx * ny).add_((preshape * self.cells).to(points.dtype))
+        vals = take_flat(self.values, flat.long())
+        return vals.T, u.view(M, 3, A).permute(2, 0, 1)
 
     def frame_cells(self, points: Float[Tensor, "M 3"], R: Float[Tensor, "A 3 3"], offset: Float[Tensor, "A 3"]) -> Float[Tensor, "M 3A"]:
         """Unrounded cell coordinates of ``points @ R[a] + offset[a]`` for every frame ``a``, as
@@ -254,7 +274,7 @@ class StackedField:
         v = self.values
         fx, fy, fz = f.unbind(-1)
         sy, sz = nx, nx * ny
-        t = torch.take
+        t = take_flat
         c00 = torch.lerp(t(v, base), t(v, base + 1), fx)
         c01 = torch.lerp(t(v, base + sy), t(v, base + sy + 1), fx)
         c10 = torch.lerp(t(v, base + sz), t(v, base + sz + 1), fx)
@@ -361,6 +381,62 @@ def matching_loss_and_grad(
     return w_com * L_com + w_ct * L_ct, L_ct, g
 
 
+def matching_loss_and_grad_blocks(
+    theta: Float[Tensor, "J 7"],
+    S: Float[Tensor, "B N 3"],
+    weights: Float[Tensor, "B N"],
+    keep: Bool[Tensor, "J N"] | None,
+    field: ObjectField,
+    com: Float[Tensor, "3"],
+    w_com: float,
+    w_ct: float,
+    R: Float[Tensor, "J 3 3"],
+    com_radius: float | None = None,
+    viewpoint: Tensor | None = None,
+    occluded_weight: float = 1.0,
+) -> tuple[Float[Tensor, " J"], Float[Tensor, " J"], Float[Tensor, "J 7"]]:
+    """:func:`matching_loss_and_grad` for particles in ``B`` contiguous blocks of ``n`` that share
+    their inner surface ``S[b]`` (a plan's preshapes), with the mini-batch ``keep`` (particle ×
+    point, None: every pair) on top of the surface's ``weights``; the same loss and gradient.
+
+    Each block's surface is moved by all of its particles' poses in one matrix product
+    ``(N, 3) @ (3, 3n)``, and the moments ``Σ w e sᵀ`` come out of one product per block: the
+    per-particle batches of 3 × 3 products that :func:`matching_loss_and_grad` runs cost ten
+    times as much on the CPU. The pairs are laid out ``(B, N, n, 3)`` throughout.
+    """
+    J = theta.shape[0]
+    B, N, _ = S.shape
+    n = J // B
+    # X[b, k, 3j + i] = R_j[i, k]: one product gives every particle's R s + t, (B, N, 3n)
+    X = R.view(B, n, 3, 3).permute(0, 3, 1, 2).reshape(B, 3, 3 * n)
+    Sw = torch.baddbmm(theta[:, :3].reshape(B, 1, 3 * n), S, X).view(B, N, n, 3)
+    r = field.nearest(Sw)
+    e = Sw - r
+    w = weights[:, :, None].expand(B, N, n)
+    if keep is not None:
+        mb = w * keep.view(B, n, N).transpose(1, 2).contiguous()
+        w = torch.where(mb.sum(1, keepdim=True) > 0, mb, w)  # never an empty batch
+    if viewpoint is not None and occluded_weight != 1.0:
+        behind = (e * (r - viewpoint)).sum(-1) > 0
+        w = torch.where(behind, w * occluded_weight, w)
+    wn = w / w.sum(1, keepdim=True).clamp_min(1e-12)  # (B, N, n)
+    L_ct = (wn * (e * e).sum(-1)).sum(1).reshape(J)
+    we = (wn * w_ct)[..., None] * e  # (B, N, n, 3)
+    g_t = we.sum(1).reshape(J, 3)
+    M = torch.bmm(we.view(B, N, 3 * n).transpose(1, 2), S).view(J, 3, 3)  # Σ_N w e sᵀ per particle
+    g = torch.cat([g_t, quat_grad_from_moment(theta[:, 3:], M)], dim=-1)
+    e_com = theta[:, :3] - com
+    d2 = (e_com * e_com).sum(-1)
+    if com_radius is None:
+        L_com, g_com = d2, e_com
+    else:
+        r2 = com_radius * com_radius
+        fall = torch.exp(-d2 / r2)
+        L_com, g_com = r2 * (1.0 - fall), e_com * fall[:, None]
+    g[:, :3] += w_com * g_com
+    return w_com * L_com + w_ct * L_ct, L_ct, g
+
+
 # ---------------------------------------------------------------------------------------------
 # collisions
 
@@ -414,34 +490,35 @@ def collide(
     pre = preshape[idx]
     # object points in the TCP frame, then the gripper frame: p_grip = Rᵀ (p − t) + tcp
     vals, cells = sdf.lookup_frames(points_obj, R, tcp[pre] - (th[:, None, :3] @ R).squeeze(1), pre)  # (A, M)
+    # both are views of (M, A)-ordered memory: the tests and reductions below run in that order
+    vals, cells = vals.T, cells.permute(1, 0, 2)  # (M, A), (M, A, 3), contiguous
     hit = vals < margin
-    a_col, m_col = hit.nonzero(as_tuple=True)
+    m_col, a_col = hit.nonzero(as_tuple=True)
     if a_col.numel() == 0:
         return CollisionResult(colliding, grad, loss, depth)
-    any_hit = hit.any(1)
+    any_hit = hit.any(0)
     colliding[idx] = any_hit
-    depth[idx] = torch.where(any_hit, vals.min(1).values.clamp(max=0.0), torch.zeros_like(vals[:, 0]))
+    depth[idx] = torch.where(any_hit, vals.min(0).values.clamp(max=0.0), torch.zeros_like(vals[0]))
     if not with_grad:
         return CollisionResult(colliding, grad, loss, depth)
     # nearest inner-surface point of each colliding object point, both in the gripper frame: the
     # residual e = R (s − tcp) + t − r is R (s − p_grip), so the pairs are summed in the hand's
     # frame and each particle's sums are rotated once, instead of rotating every pair
     pre_k = pre[a_col]
-    p_grip = sdf.cell_to_frame(cells[a_col, m_col])  # (K, 3)
+    p_grip = sdf.cell_to_frame(cells[m_col, a_col])  # (K, 3)
     s_idx = nn.lookup(p_grip, pre_k).long()
     Ns = S.shape[1]
     s_grip = torch.index_select(S.reshape(-1, 3), 0, pre_k * Ns + s_idx)  # (K, 3)
     e_l = s_grip - p_grip  # Rᵀ e
     s_local = s_grip - torch.index_select(tcp, 0, pre_k)  # (K, 3) in the TCP frame
-    n_col = hit.sum(1).clamp_min(1).to(dt)  # (A,)
-    w = 1.0 / torch.index_select(n_col, 0, a_col)
-    we = w[:, None] * e_l
+    n_col = hit.sum(0).clamp_min(1).to(dt)  # (A,)
+    we = e_l / torch.index_select(n_col, 0, a_col)[:, None]
+    # Σ w e, Σ w e s_localᵀ and Σ w ‖e‖² of every particle in one scatter of 13 columns
+    pairs = torch.cat([we, (we[:, :, None] * s_local[:, None, :]).reshape(-1, 9), (we * e_l).sum(-1, keepdim=True)], dim=1)
     A = len(idx)
-    g_l = torch.zeros(A, 3, dtype=dt, device=dev).index_add_(0, a_col, we)
-    M_l = torch.zeros(A, 9, dtype=dt, device=dev).index_add_(0, a_col, (we[:, :, None] * s_local[:, None, :]).reshape(-1, 9))
-    l = torch.zeros(A, dtype=dt, device=dev).index_add_(0, a_col, (we * e_l).sum(-1))
-    g_t = (R @ g_l[:, :, None]).squeeze(-1)  # Σ w e
-    M = R @ M_l.view(A, 3, 3)  # Σ w e s_localᵀ
+    sums = torch.zeros(A, 13, dtype=dt, device=dev).index_add_(0, a_col, pairs)
+    g_t = (R @ sums[:, :3, None]).squeeze(-1)  # Σ w e
+    M = R @ sums[:, 3:12].reshape(A, 3, 3)  # Σ w e s_localᵀ
     grad[idx] = torch.cat([g_t, quat_grad_from_moment(th[:, 3:], M)], dim=-1)
-    loss[idx] = l
+    loss[idx] = sums[:, 12]
     return CollisionResult(colliding, grad, loss, depth)

@@ -108,6 +108,19 @@ class Problem:
             self.__dict__["_S_for"] = self.preshape
         return self.__dict__["_S_of"]
 
+    def preshape_blocks(self) -> tuple[Tensor, Tensor] | None:
+        """The inner surfaces and weights of the particles' preshape blocks, ``(B, Ns, 3)`` and
+        ``(B, Ns)``, when the particles come in ``B`` contiguous runs of one preshape each, all
+        of the same length (a plan from scratch: preshape-major; the hybrid: one run); None
+        otherwise. Computed once per preshape assignment."""
+        if self.__dict__.get("_blocks_for") is not self.preshape:
+            pre = self.preshape
+            runs, counts = torch.unique_consecutive(pre, return_counts=True)
+            same = bool((counts == counts[0]).all()) if len(counts) else False
+            self.__dict__["_blocks"] = (self.S_tcp[runs], self.S_w[runs]) if same else None
+            self.__dict__["_blocks_for"] = pre
+        return self.__dict__["_blocks"]
+
     def collision_batch(self) -> Tensor:
         """A fresh random subset of the collision points (``col_count`` of them)."""
         if self.col_count >= len(self.col_pool):

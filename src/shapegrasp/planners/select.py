@@ -19,7 +19,7 @@ from shapegrasp.geometry import quaternion as Q
 from shapegrasp.geometry import transforms as tf
 from shapegrasp.geometry.cloud import query_workers
 from shapegrasp.planners.icp import hand_min_z
-from shapegrasp.planners.matching import transform
+from shapegrasp.planners.matching import take_flat, transform
 from shapegrasp.planners.problem import Problem
 from shapegrasp.planners.result import PREGRASP_DISTANCE, Grasp
 
@@ -155,7 +155,7 @@ def swept_clearance(
         else:
             ci = cell.long()
             flat = ci[:, 0] + nx * (ci[:, 1] + ny * (ci[:, 2] + swept.below)) + pre_k.long() * swept.cells
-        bound = torch.take(swept.values, flat)
+        bound = take_flat(swept.values, flat)
         keep = ((bound < bound_ok) & tested[a_i]).nonzero().squeeze(-1)
         uk, pre_k, base, a_k = uk[keep], pre_k[keep], base[keep], a_i[keep]
         blocked = ~tested
@@ -189,7 +189,7 @@ def _read(sdf, idx, u: Tensor, pre: Tensor, base: Tensor) -> Tensor:
     """SDF values at cell coordinates ``u`` ``(K, 3)`` of grids ``pre`` (flat offsets ``base``):
     the nearest cell, trilinear within two cells of the surface."""
     cell = u.round().clamp_(idx.zero, idx.upper)
-    vals = torch.take(sdf.values, (cell @ idx.strides + base).long())
+    vals = take_flat(sdf.values, (cell @ idx.strides + base).long())
     near = (vals < 2.0 * sdf.spec.voxel).nonzero().squeeze(-1)
     if near.numel():
         vals[near] = sdf.trilinear(sdf.cell_to_frame(u[near]), pre[near])
