@@ -200,3 +200,35 @@ def test_contacts_match_a_direct_count(problem):
             if a >= 0 and got.alignment[j] >= 0:
                 assert got.alignment[j] <= a + 1e-5
     assert checked >= 10
+
+
+@pytest.mark.parametrize("batch", [None, 0.6], ids=["all-pairs", "mini-batch"])
+@pytest.mark.parametrize("occluded_weight", [1.0, 0.3])
+def test_per_preshape_matching_equals_the_per_particle_kernel(problem, batch, occluded_weight):
+    from shapegrasp.planners.matching import matching_loss_and_grad, matching_loss_and_grad_blocks
+
+    pb = problem
+    th = _poses(pb, 0.03, seed=1)
+    R = Q.to_rotmat(th[:, 3:])
+    S_b, w_b = pb.preshape_blocks()
+    assert S_b.shape[0] == pb.P  # a plan from scratch: one block per preshape
+    keep = None
+    if batch is not None:
+        keep = torch.rand(w_b.shape[0] * pb.n, w_b.shape[1], generator=torch.Generator().manual_seed(3)) < batch
+    args = (pb.field, pb.com, 0.1, 1.0, R, pb.com_radius, pb.viewpoint_t, occluded_weight)
+    got = matching_loss_and_grad_blocks(th, S_b, w_b, keep, *args)
+    S, w = pb.inner_surface()
+    if keep is not None:
+        mb = w * keep
+        w = torch.where(mb.sum(1, keepdim=True) > 0, mb, w)
+    want = matching_loss_and_grad(th, S, w, *args)
+    for g, r in zip(got, want):
+        assert torch.allclose(g, r, rtol=1e-4, atol=1e-7), float((g - r).abs().max())
+    assert float(want[2].abs().max()) > 1e-3  # the poses do pull
+
+
+def test_particles_in_unequal_runs_use_the_per_particle_kernel(problem):
+    import dataclasses
+
+    pb = dataclasses.replace(problem, preshape=problem.preshape[1:], theta0=problem.theta0[1:])
+    assert pb.preshape_blocks() is None
