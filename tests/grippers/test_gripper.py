@@ -165,3 +165,18 @@ def test_unknown_name_and_malformed_file(tmp_path):
         load_gripper(bad)
     with pytest.raises(GripperError, match="not found"):
         load_gripper(tmp_path / "missing.yaml")
+
+
+def test_energy_gripper_clouds_are_memoised_copies():
+    from shapegrasp.geometry.cloud import farthest_point_indices
+    from shapegrasp.grippers.clouds import gripper_clouds
+
+    g = load_gripper("barrett")
+    first = gripper_clouds(g, 64)
+    assert first.shape == (len(g.preshapes), 64, 3)
+    for p, cloud in zip(g.preshapes, first):  # farthest points of G, in the TCP frame
+        np.testing.assert_array_equal(cloud, p.points_G[farthest_point_indices(p.points_G, 64)] - p.tcp)
+    first[:] = 0.0  # the caller's copy: the memoised clouds stay as they were
+    again = gripper_clouds(g, 64)
+    assert np.abs(again).max() > 0.01 and again is not first
+    assert gripper_clouds(g, 32).shape == (len(g.preshapes), 32, 3)

@@ -10,12 +10,19 @@ __all__ = ["gripper_clouds"]
 
 
 def gripper_clouds(gripper, n: int) -> np.ndarray:
-    """``(P, n, 3)``: each preshape's full surface G, farthest-point subsampled, in its TCP frame."""
-    out = []
-    for p in gripper.preshapes:
-        idx = farthest_point_indices(p.points_G, n)
-        pts = p.points_G[idx]
-        if len(pts) < n:
-            pts = np.resize(pts, (n, 3))
-        out.append(pts - p.tcp)
-    return np.stack(out)
+    """``(P, n, 3)``: each preshape's full surface G, farthest-point subsampled, in its TCP frame.
+
+    Memoised on the gripper (the subsampling costs about 0.1 s for the Franka Hand, which every
+    hybrid plan would otherwise pay again); each call returns its own copy.
+    """
+    cache = gripper.__dict__.setdefault("_energy_clouds", {})
+    if n not in cache:
+        out = []
+        for p in gripper.preshapes:
+            idx = farthest_point_indices(p.points_G, n)
+            pts = p.points_G[idx]
+            if len(pts) < n:
+                pts = np.resize(pts, (n, 3))
+            out.append(pts - p.tcp)
+        cache[n] = np.stack(out)
+    return cache[n].copy()
