@@ -324,6 +324,17 @@ def pair_grad(
     return torch.cat([g_t, quat_grad_from_moment(theta[:, 3:], M)], dim=-1)
 
 
+def _com_term(theta: Tensor, com: Tensor, com_radius: float | None) -> tuple[Tensor, Tensor]:
+    """``L_com (J,)`` (eq. 3.4, saturating beyond ``com_radius``) and its gradient's half ``(J, 3)``."""
+    e_com = theta[:, :3] - com  # TCP - CoM
+    d2 = (e_com * e_com).sum(-1)
+    if com_radius is None:
+        return d2, e_com
+    r2 = com_radius * com_radius
+    fall = torch.exp(-d2 / r2)
+    return r2 * (1.0 - fall), e_com * fall[:, None]
+
+
 def matching_loss_and_grad(
     theta: Float[Tensor, "J 7"],
     S: Float[Tensor, "J N 3"],
@@ -366,14 +377,7 @@ def matching_loss_and_grad(
         weights = torch.where(behind, weights * occluded_weight, weights)
     wn = weights / weights.sum(1, keepdim=True).clamp_min(1e-12)
     L_ct = (wn * (e * e).sum(-1)).sum(1)
-    e_com = theta[:, :3] - com  # TCP - CoM
-    d2 = (e_com * e_com).sum(-1)
-    if com_radius is None:
-        L_com, g_com = d2, e_com
-    else:
-        r2 = com_radius * com_radius
-        fall = torch.exp(-d2 / r2)
-        L_com, g_com = r2 * (1.0 - fall), e_com * fall[:, None]
+    L_com, g_com = _com_term(theta, com, com_radius)
     if not with_grad:
         return w_com * L_com + w_ct * L_ct, L_ct, None
     g = pair_grad(theta, S, e, wn * w_ct)
@@ -425,14 +429,7 @@ def matching_loss_and_grad_blocks(
     g_t = we.sum(1).reshape(J, 3)
     M = torch.bmm(we.view(B, N, 3 * n).transpose(1, 2), S).view(J, 3, 3)  # Σ_N w e sᵀ per particle
     g = torch.cat([g_t, quat_grad_from_moment(theta[:, 3:], M)], dim=-1)
-    e_com = theta[:, :3] - com
-    d2 = (e_com * e_com).sum(-1)
-    if com_radius is None:
-        L_com, g_com = d2, e_com
-    else:
-        r2 = com_radius * com_radius
-        fall = torch.exp(-d2 / r2)
-        L_com, g_com = r2 * (1.0 - fall), e_com * fall[:, None]
+    L_com, g_com = _com_term(theta, com, com_radius)
     g[:, :3] += w_com * g_com
     return w_com * L_com + w_ct * L_ct, L_ct, g
 
