@@ -57,7 +57,7 @@ def evaluate(pb: Problem, theta: Tensor, batch_fraction: float, w_com: float, w_
     """
     J = theta.shape[0]
     R = Q.to_rotmat(theta[:, 3:])  # (J, 3, 3), shared by every term below
-    blocks = pb.preshape_blocks()
+    blocks = pb.preshape_blocks() if J == pb.J else None  # other poses than the problem's: per particle
     keep = None
     if batch_fraction < 1.0:
         keep = torch.rand((J, pb.S_tcp.shape[1]), generator=pb.generator).to(pb.device) < batch_fraction

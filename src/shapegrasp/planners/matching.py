@@ -57,7 +57,7 @@ def take_flat(values: Tensor, index: Tensor) -> Tensor:
     """``values.reshape(-1)[index]`` for a 1-D ``values``, in the shape of ``index``.
 
     The same elements as ``torch.take``, by ``index_select`` on the flat axis: on the CPU that
-    kernel reads a large table (a 12 MB stack of SDF grids) two to five times faster than
+    kernel reads a large table (a 12 MB stack of SDF grids) up to five times faster than
     ``take``, whose element-wise path dominates the collision test's cost otherwise.
     """
     return torch.index_select(values, 0, index.reshape(-1)).view(index.shape)
@@ -204,24 +204,29 @@ class StackedField:
         """
         A, M = R.shape[0], points.shape[0]
         nx, ny, nz = self.spec.shape
-        idx = self.indexer(points.dtype)
-        # planar columns (x of every frame, then y, then z): each coordinate is rounded, clamped
-        # to its own bound and weighted by its stride over a contiguous (M, A) block
-        bias = torch.addcmul(idx.offset, offset, idx.scale).T.reshape(1, 3 * A)
-        u = torch.addmm(bias, points, (R * idx.scale).permute(1, 2, 0).reshape(3, 3 * A))  # (M, 3A)
+        # planar columns: each coordinate is rounded, clamped to its own bound and weighted by its
+        # stride over a contiguous (M, A) block
+        u = self.frame_cells(points, R, offset, planar=True)  # (M, 3A)
         cell = u.round()
         cx, cy, cz = cell[:, :A].clamp_(0, nx - 1), cell[:, A : 2 * A].clamp_(0, ny - 1), cell[:, 2 * A :].clamp_(0, nz - 1)
         flat = torch.add(cx, cy, alpha=nx).add_(cz, alpha=nx * ny).add_((preshape * self.cells).to(points.dtype))
         vals = take_flat(self.values, flat.long())
         return vals.T, u.view(M, 3, A).permute(2, 0, 1)
 
-    def frame_cells(self, points: Float[Tensor, "M 3"], R: Float[Tensor, "A 3 3"], offset: Float[Tensor, "A 3"]) -> Float[Tensor, "M 3A"]:
+    def frame_cells(
+        self, points: Float[Tensor, "M 3"], R: Float[Tensor, "A 3 3"], offset: Float[Tensor, "A 3"], planar: bool = False
+    ) -> Float[Tensor, "M 3A"]:
         """Unrounded cell coordinates of ``points @ R[a] + offset[a]`` for every frame ``a``, as
-        one ``(M, 3A)`` block (point ``m``'s coordinates in frame ``a`` at columns ``3a..3a+2``)."""
+        one ``(M, 3A)`` block: point ``m``'s coordinates in frame ``a`` at columns ``3a..3a+2``,
+        or with ``planar`` at columns ``a``, ``A + a`` and ``2A + a`` (x of every frame, then y,
+        then z)."""
         A = R.shape[0]
         idx = self.indexer(points.dtype)
-        bias = torch.addcmul(idx.offset, offset, idx.scale).reshape(1, 3 * A)  # (offset − origin) / voxel
-        return torch.addmm(bias, points, (R * idx.scale).permute(1, 0, 2).reshape(3, 3 * A))
+        bias = torch.addcmul(idx.offset, offset, idx.scale)  # (A, 3): (offset − origin) / voxel
+        W = R * idx.scale  # (A, 3, 3): W[a, k, i], input coordinate k to cell coordinate i
+        if planar:
+            return torch.addmm(bias.T.reshape(1, 3 * A), points, W.permute(1, 2, 0).reshape(3, 3 * A))
+        return torch.addmm(bias.reshape(1, 3 * A), points, W.permute(1, 0, 2).reshape(3, 3 * A))
 
     def border_min(self) -> float:
         """Smallest value on the faces of any of the stacked grids: what a point outside the grid
@@ -487,8 +492,8 @@ def collide(
     pre = preshape[idx]
     # object points in the TCP frame, then the gripper frame: p_grip = Rᵀ (p − t) + tcp
     vals, cells = sdf.lookup_frames(points_obj, R, tcp[pre] - (th[:, None, :3] @ R).squeeze(1), pre)  # (A, M)
-    # both are views of (M, A)-ordered memory: the tests and reductions below run in that order
-    vals, cells = vals.T, cells.permute(1, 0, 2)  # (M, A), (M, A, 3), contiguous
+    # the values are a view of (M, A)-ordered memory: the tests and reductions below run in that order
+    vals, cells = vals.T, cells.permute(1, 0, 2)  # (M, A) contiguous, (M, A, 3)
     hit = vals < margin
     m_col, a_col = hit.nonzero(as_tuple=True)
     if a_col.numel() == 0:
