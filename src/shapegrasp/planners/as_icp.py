@@ -43,10 +43,14 @@ def anneal(k: int, total: int, cycles: int, power: float) -> float:
 
 
 def _median_bandwidth(d: Tensor, n: int) -> Tensor:
-    """Median heuristic per block: median of the off-diagonal entries / log(n + 1)."""
+    """Median heuristic per block: median of the off-diagonal entries / log(n + 1).
+
+    ``d`` is symmetric, so the upper triangle holds every off-diagonal value once instead of twice:
+    its median (``n (n − 1) / 2`` entries, odd or even) is the same value as the lower middle one
+    of the doubled set, read from half as many entries."""
     P = d.shape[0]
-    off = ~torch.eye(n, dtype=torch.bool, device=d.device)
-    med = d[:, off].reshape(P, -1).median(dim=1).values
+    iu = torch.triu_indices(n, n, 1, device=d.device)
+    med = d.reshape(P, n * n)[:, iu[0] * n + iu[1]].median(dim=1).values
     return (med / math.log(n + 1)).clamp_min(1e-12).view(P, 1, 1)
 
 
