@@ -232,3 +232,17 @@ def test_particles_in_unequal_runs_use_the_per_particle_kernel(problem):
 
     pb = dataclasses.replace(problem, preshape=problem.preshape[1:], theta0=problem.theta0[1:])
     assert pb.preshape_blocks() is None
+
+
+@pytest.mark.parametrize("n", [2, 5, 6, 30])
+def test_median_bandwidth_is_the_off_diagonal_median(n):
+    from shapegrasp.planners.as_icp import _median_bandwidth
+
+    gen = torch.Generator().manual_seed(n)
+    t = torch.randn(4, n, 3, generator=gen)
+    q = Q.normalize(torch.randn(4, n, 4, generator=gen))
+    for d in ((t[:, :, None] - t[:, None]).pow(2).sum(-1), 1.0 - (q @ q.transpose(1, 2)).abs()):
+        d = 0.5 * (d + d.transpose(1, 2))  # exactly symmetric, as the Stein step's distances are
+        off = ~torch.eye(n, dtype=torch.bool)
+        want = (d[:, off].reshape(4, -1).median(dim=1).values / np.log(n + 1)).clamp_min(1e-12)
+        assert torch.equal(_median_bandwidth(d, n).view(4), want)
