@@ -233,3 +233,44 @@ def test_a_3mm_card_on_a_noisy_table_is_object_not_table(table_mode):
     assert len(R_in) >= 100  # the card covers 128 cells of 5 mm
     assert np.all(np.abs(R_in[:, 0]) < 0.045) and np.all(np.abs(R_in[:, 1]) < 0.025)  # nothing but the card
     assert np.ptp(R_in[:, 0]) > 0.07 and np.ptp(R_in[:, 1]) > 0.03
+
+
+def _card_surface(rng, thickness: float, n: int = 6000) -> np.ndarray:
+    """Points on every face of a 8 x 4 cm card ``thickness`` thick lying on z = 0 (a full cloud)."""
+    top = np.c_[rng.uniform(-0.04, 0.04, (n, 1)), rng.uniform(-0.02, 0.02, (n, 1)), np.full((n, 1), thickness)]
+    bottom = top * [1.0, 1.0, 0.0]
+    sides = np.c_[rng.choice([-0.04, 0.04], n // 4), rng.uniform(-0.02, 0.02, n // 4), rng.uniform(0.0, thickness, n // 4)]
+    return np.r_[top, bottom, sides]
+
+
+@pytest.mark.parametrize("with_table", [False, True])
+def test_a_card_thinner_than_half_a_voxel_keeps_its_top_face(with_table):
+    """A full cloud of a 2.4 mm card: the cells that straddle the table top average its top face
+    with its underside (1.2 mm, below the 2 mm cut); the second look keeps the top face, at its
+    height, and none of the underside or the table."""
+    rng = np.random.default_rng(0)
+    pts = _card_surface(rng, 0.0024)
+    if with_table:
+        table = np.c_[rng.uniform(-0.2, 0.2, (40000, 2)), np.zeros(40000)]
+        pts = np.r_[pts, table[~((np.abs(table[:, 0]) < 0.04) & (np.abs(table[:, 1]) < 0.02))]]
+    pin = prepare(pts, table="z0")
+    R = pin.object_points
+    assert len(R) >= 100  # the card's top face covers 128 cells of 5 mm
+    assert (R[:, 2] > MIN_TABLE_HEIGHT).all() and (R[:, 2] <= 0.0024 + 1e-9).all()  # its top face (and the top of its sides)
+    assert np.median(R[:, 2]) == pytest.approx(0.0024)
+    R_in = pin.to_cloud(R)
+    assert np.ptp(R_in[:, 0]) > 0.07 and np.ptp(R_in[:, 1]) > 0.03
+    # under 1 mm of sensor noise the cells straddling the table top see it (their averages
+    # stand clear of the table's), and nothing of the table joins it
+    noisy = pts + np.c_[np.zeros((len(pts), 2)), rng.normal(0.0, 0.001, len(pts))]
+    R_in = prepare(noisy, table="z0").object_points
+    R_in = R_in - R_in.mean(axis=0)
+    assert len(R_in) >= 100 and (np.abs(R_in[:, 0]) < 0.045).all() and (np.abs(R_in[:, 1]) < 0.025).all()
+
+
+def test_table_noise_alone_is_not_an_object():
+    """The second look for thin objects does not turn a noisy empty table into one."""
+    rng = np.random.default_rng(1)
+    table = np.c_[rng.uniform(-0.2, 0.2, (80000, 2)), rng.normal(0.0, 0.0008, 80000)]
+    with pytest.raises(CloudError, match="above the table; is the object cropped out"):
+        prepare(table, table="z0")

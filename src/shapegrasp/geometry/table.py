@@ -24,6 +24,7 @@ __all__ = [
     "refine_plane",
     "orient_plane",
     "plane_basis",
+    "adaptive_cut",
     "split_table",
     "largest_cluster_near",
 ]
@@ -197,6 +198,21 @@ class TableSplit:
         return points @ self.normal - self.d
 
 
+def adaptive_cut(heights: np.ndarray, on_plane: bool = False) -> float:
+    """The object/table cut for points at signed ``heights (N,)`` above a table plane, metres:
+    four robust standard deviations of the table's noise, between :data:`MIN_TABLE_HEIGHT` and
+    :data:`TABLE_HEIGHT` (:func:`split_table`; the latter without 20 points to measure it on).
+
+    Below the plane there is only table noise (objects are above it): its spread, from the median
+    of the half-normal ``|h|`` of those points, is the table's noise whatever stands on it. With
+    ``on_plane`` the points exactly on the plane count too: raw points of a noise-free cloud (a
+    mesh's underside at z = 0) show a noise of zero."""
+    h = np.asarray(heights, dtype=np.float64)
+    below = -h[((h <= 0) if on_plane else (h < 0)) & (h >= -TABLE_HEIGHT)]
+    sigma = 1.4826 * float(np.median(below)) if len(below) >= 20 else TABLE_HEIGHT
+    return float(np.clip(4.0 * sigma, MIN_TABLE_HEIGHT, TABLE_HEIGHT))
+
+
 def split_table(
     points: np.ndarray,
     plane: tuple[np.ndarray, float] | None = None,
@@ -210,6 +226,7 @@ def split_table(
     viewpoint: np.ndarray | None = None,
     orient: bool = True,
     seed: int | np.random.Generator | None = 0,
+    noise_filter: bool | None = None,
 ) -> TableSplit | None:
     """Split a scene into object and table.
 
@@ -233,6 +250,8 @@ def split_table(
         viewpoint: optional sensor position ``(3,)``; it is on the + side of the table.
         orient: flip the normal so that the object is on its + side (a detected or given plane).
         seed: seed or generator for RANSAC.
+        noise_filter: drop the points just above the cut that have fewer than two neighbours
+            above it (default: with the adaptive cut only).
 
     Returns:
         The split, or None when no plane is given and no dominant plane is found.
@@ -251,22 +270,18 @@ def split_table(
     if orient:
         normal, d = orient_plane(normal, d, pts, viewpoint)
     h = pts @ normal - d  # (N,) signed heights
+    if noise_filter is None:
+        noise_filter = height is None
     if height is None:
-        # Below the plane there is only table noise (objects are above it): its spread, from the
-        # median of the half-normal |h| of those points, is the table's noise whatever stands on it.
-        below = -h[(h < 0) & (h >= -TABLE_HEIGHT)]
-        sigma = 1.4826 * float(np.median(below)) if len(below) >= 20 else TABLE_HEIGHT
-        height = float(np.clip(4.0 * sigma, MIN_TABLE_HEIGHT, TABLE_HEIGHT))
-        above = h > height
-        low = above & (h <= TABLE_HEIGHT)
-        if low.any():
-            from scipy.spatial import cKDTree
+        height = adaptive_cut(h)
+    above = h > height
+    low = above & (h <= TABLE_HEIGHT)
+    if noise_filter and low.any():
+        from scipy.spatial import cKDTree
 
-            idx = np.flatnonzero(above)
-            counts = cKDTree(pts[idx]).query_ball_point(pts[np.flatnonzero(low)], r=0.009, return_length=True)
-            above[np.flatnonzero(low)[counts < 3]] = False  # itself and fewer than two neighbours: noise
-    else:
-        above = h > height
+        idx = np.flatnonzero(above)
+        counts = cKDTree(pts[idx]).query_ball_point(pts[np.flatnonzero(low)], r=0.009, return_length=True)
+        above[np.flatnonzero(low)[counts < 3]] = False  # itself and fewer than two neighbours: noise
     table = (np.abs(h) <= max(height, TABLE_HEIGHT)) & ~above
     if cluster_radius is not None and above.sum() > 1:
         idx = np.flatnonzero(above)

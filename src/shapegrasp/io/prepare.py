@@ -27,7 +27,7 @@ from shapegrasp.geometry.segment import (
     remove_statistical_outliers,
     segment_objects,
 )
-from shapegrasp.geometry.table import MIN_TABLE_HEIGHT, largest_cluster_near, plane_basis, split_table
+from shapegrasp.geometry.table import MIN_TABLE_HEIGHT, adaptive_cut, largest_cluster_near, plane_basis, split_table
 from shapegrasp.io.clouds import validate_cloud
 
 __all__ = [
@@ -295,6 +295,10 @@ def _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels, fl
     vox, inverse = fast_voxel_downsample(local, voxel, return_inverse=True)
     vox[:, 2] -= 0.5 * voxel
     split = split_table(vox, plane=(np.array([0.0, 0.0, 1.0]), 0.0), orient=False, cluster_radius=None)
+    if split.object_mask.sum() < MIN_OBJECT_POINTS:
+        thin = _thin_layers(local, voxel)
+        if thin is not None:
+            vox, inverse, split = thin
     fly = None
     if flying and vp is not None:  # the table itself has no flying pixels worth the search
         fly = _flying_voxels(pts, np.flatnonzero(local[:, 2] > MIN_TABLE_HEIGHT + 0.5 * voxel), vp, inverse, len(vox))
@@ -302,6 +306,35 @@ def _scan(points, table, voxel, crop, viewpoint, rng, cluster_radius, labels, fl
         pts_in, n_input, plane, basis, foot, R0, vox, split.object_mask, split.table_mask,
         None if labels is None else _voxel_labels(inverse, labels, len(vox)), None if vp is None else (vp - foot) @ R0, vp, voxel, fly,
     )  # fmt: skip
+
+
+def _thin_layers(local: np.ndarray, voxel: float):
+    """The table-frame points ``local`` (z shifted up by half a voxel) downsampled again with the
+    points above the table's noise in cells of their own, and split: ``(voxels, inverse, split)``,
+    or None when that finds no more of an object either.
+
+    For an object thinner than half a voxel whose underside is in the cloud (a full cloud of a
+    card or a ruler lying on the table): the layer of cells that straddles the table top averages
+    its top face with its bottom face at z = 0, below the object/table cut, and nothing stands
+    above the table. The points' own heights tell the top face from the table's noise
+    (:func:`~shapegrasp.geometry.table.adaptive_cut`, from the raw points rather than the
+    voxels), so those above the cut keep their height."""
+    h = local[:, 2] - 0.5 * voxel
+    cut = adaptive_cut(h, on_plane=True)
+    high = h > cut
+    if high.all() or not high.any():
+        return None
+    lo_i, hi_i = np.flatnonzero(~high), np.flatnonzero(high)
+    v_lo, inv_lo = fast_voxel_downsample(local[lo_i], voxel, return_inverse=True)
+    v_hi, inv_hi = fast_voxel_downsample(local[hi_i], voxel, return_inverse=True)
+    vox = np.concatenate([v_lo, v_hi])
+    vox[:, 2] -= 0.5 * voxel
+    inverse = np.empty(len(local), dtype=inv_lo.dtype)
+    inverse[lo_i], inverse[hi_i] = inv_lo, inv_hi + len(v_lo)
+    split = split_table(vox, plane=(np.array([0.0, 0.0, 1.0]), 0.0), height=cut, noise_filter=True, orient=False, cluster_radius=None)
+    if split.object_mask.sum() < MIN_OBJECT_POINTS:
+        return None  # nothing there after all: the first look's error stands
+    return vox, inverse, split
 
 
 def _flying_voxels(pts: np.ndarray, idx: np.ndarray, vp: np.ndarray, inverse: np.ndarray, n_voxels: int) -> np.ndarray:
