@@ -39,7 +39,7 @@ def rows(run_dirs: list[str], scale: float) -> tuple[np.ndarray, np.ndarray, np.
             for t in r.get("top_k") or []:
                 src = r["grasp"] if t["rank"] == 0 else t
                 q = src.get("quality") or {}
-                if not q or src.get("matching_error") is None or q.get("sweep_low") is None:
+                if not q or src.get("matching_error") is None or any(q.get(v) is None for v in ("sweep_low", "offset")):
                     continue
                 c = GraspContacts(
                     **{k: torch.tensor([float(q[v] if q[v] is not None else np.inf)], dtype=torch.float64) for k, v in _KEYS.items()}
@@ -69,6 +69,7 @@ _KEYS = {
     "lever": "lever",
     "top_down": "top_down",
     "sweep_low": "sweep_low",
+    "offset": "offset",
 }
 
 

@@ -190,6 +190,8 @@ def test_contacts_match_a_direct_count(problem):
         assert got.region_seen[j] == int((inr & seen).sum())
         y = local[inr, 1]
         assert got.squeeze[j] == pytest.approx(y.max() - y.min(), abs=1e-5)
+        middle = 0.5 * float(hand.y_plus[p] + hand.y_minus[p])
+        assert got.offset[j] == pytest.approx(abs(0.5 * (y.max() + y.min()) - middle), abs=1e-5)
         top = y.max()
         patch = inr.copy()
         patch[inr] = y >= top - 0.004

@@ -38,6 +38,7 @@ def _contacts(**cols) -> GraspContacts:
         "lever": 0.03,
         "top_down": 0.95,
         "sweep_low": 0.02,
+        "offset": 0.0,
     }
     base.update(cols)
     n = max(len(v) if isinstance(v, list) else 1 for v in base.values())
@@ -68,6 +69,23 @@ def test_kg3_prefers_a_square_top_down_grasp_to_a_closer_match_across_a_slant():
     assert own[0] > own[1]
     assert reference[0] > reference[1]  # both order these two alike ...
     assert float(own[0] - own[1]) > 2.0 * float(reference[0] - reference[1])  # ... the KG3's by far more
+
+
+def test_barrett_prefers_the_object_in_the_middle_of_its_opening():
+    """The Barrett's empty closes are light objects shoved away by the side that touches first:
+    among its executed household-train grasps the held ones sit nearer the middle of the opening.
+    Its weights put a grasp with the object centred between the fingers ahead of one 2 cm off
+    centre that matches 3 mm better; the Franka's weights, which have no centring term, do not."""
+    barrett = load_gripper("barrett")
+    scale = hand_scale(barrett) / REFERENCE_HAND_SCALE
+    c = _contacts(offset=[0.0, 0.02], opening=0.076, squeeze=0.04)
+    rms = torch.tensor([0.035, 0.032], dtype=torch.float64)
+    args = (RankingConfig(), torch.zeros(2, dtype=torch.float64), rms**2, torch.full((2,), 0.03, dtype=torch.float64), c, scale)
+    assert RankingConfig().weights(barrett.description.ranking)["w_offset"] < 0
+    own = ranking_score(*args, RankingConfig().weights(barrett.description.ranking))
+    reference = ranking_score(*args, RankingConfig().weights())
+    assert own[0] > own[1]
+    assert reference[0] < reference[1]
 
 
 def test_fit_recovers_the_weights_that_decide_the_outcome():

@@ -72,6 +72,7 @@ RANKING_FEATURES = {
     "engagement": "how far the material reaches in from the fingertips, cm",
     "margin": "opening minus the width squeezed, cm (relative hand size)",
     "sweep": "lowest point of the closing hand above the table, cm, clipped to [-1, 2]",
+    "offset": "middle of the material between the fingers from the middle of the opening, along the closing axis, cm (relative hand size)",
 }
 RANKING_WEIGHTS = tuple(f"w_{k}" for k in RANKING_FEATURES)
 REFERENCE_RANKING = {
@@ -87,6 +88,7 @@ REFERENCE_RANKING = {
     "w_engagement": 0.0,
     "w_margin": 0.0,
     "w_sweep": 0.0,
+    "w_offset": 0.0,
 }
 
 
@@ -119,6 +121,7 @@ class RankingConfig:
     w_engagement: float | None = None
     w_margin: float | None = None
     w_sweep: float | None = None
+    w_offset: float | None = None
     max_rms: float = 0.03  # m (at the reference hand size): a match worse than this is demoted
     min_region_points: int = 4  # observed object points between the fingers, fewer: demoted
     min_seen_sides: int = 1  # finger sides whose first contact is an observed point, fewer: demoted

@@ -106,6 +106,7 @@ class GraspContacts:
     lever: Tensor  # m: distance from the CoM estimate to the closing axis (what turns the object in the hand)
     top_down: Tensor  # cos of the angle between the approach axis and straight down
     sweep_low: Tensor  # m: lowest point of the closing hand (its sweep) above the table; +inf without a table
+    offset: Tensor  # m: how far the middle of the material's extent along the closing axis lies from the middle of the opening (0: none)
 
     def as_dicts(self, order: Tensor) -> list[dict[str, float]]:
         cols = {
@@ -120,6 +121,7 @@ class GraspContacts:
             "lever": self.lever,
             "top_down": self.top_down,
             "sweep_low": self.sweep_low,
+            "offset": self.offset,
         }
         vals = {k: v[order].double().cpu().tolist() for k, v in cols.items()}
         return [{k: vals[k][i] for k in cols} for i in range(len(order))]
@@ -162,7 +164,7 @@ def grasp_contacts(
     seen = torch.zeros(P.shape[0], dtype=torch.bool, device=dev)
     seen[:N] = True
     Nrm = torch.cat([normals, torch.zeros(P.shape[0] - N, 3, dtype=dt, device=dev)])
-    out = {k: torch.zeros(J, dtype=dt, device=dev) for k in ("rs", "rsh", "ss", "ts", "al", "sq", "en", "lv", "td")}
+    out = {k: torch.zeros(J, dtype=dt, device=dev) for k in ("rs", "rsh", "ss", "ts", "al", "sq", "en", "lv", "td", "of")}
     lo_all = torch.stack([hand.x_lo, hand.y_minus, hand.z_palm], -1)
     hi_all = torch.stack([hand.x_hi, hand.y_plus, hand.z_tip], -1)
     for s in range(0, J, chunk):
@@ -232,6 +234,10 @@ def grasp_contacts(
         out["ts"][s : s + chunk] = ts
         out["al"][s : s + chunk] = align
         out["sq"][s : s + chunk] = torch.where(ts > 1.5, ext[0] + ext[1], torch.zeros_like(ss))
+        # the material spans y from −ext[1] to ext[0]: off the middle of the opening, one side
+        # touches first and pushes it across before the other closes
+        centre_y = 0.5 * (hand.y_plus + hand.y_minus)[pre]
+        out["of"][s : s + chunk] = torch.where(ts > 1.5, (0.5 * (ext[0] - ext[1]) - centre_y).abs(), torch.zeros_like(ss))
     return GraspContacts(
         region_seen=out["rs"],
         region_shadow=out["rsh"],
@@ -244,6 +250,7 @@ def grasp_contacts(
         lever=out["lv"],
         top_down=out["td"],
         sweep_low=sweep_low if sweep_low is not None else torch.full((J,), math.inf, dtype=dt, device=dev),
+        offset=out["of"],
     )
 
 

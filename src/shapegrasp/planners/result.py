@@ -45,7 +45,8 @@ class Grasp:
             between the fingers (``region_points``, observed; ``region_shadow``, assumed behind the
             visible surface), finger sides touching observed points (``seen_sides``) or any
             material (``touch_sides``), the contact normals' alignment with the closing axis, the
-            width squeezed and the preshape's opening (m).
+            width squeezed and the preshape's opening (m), and how far the material's middle lies
+            off the middle of the opening along the closing axis (``offset``, m).
     """
 
     pose: np.ndarray

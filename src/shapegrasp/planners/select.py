@@ -330,6 +330,7 @@ def ranking_features(matching_error: Tensor, com_distance: Tensor, contacts, sca
         "engagement": c.engagement * 100.0,
         "margin": (c.opening - c.squeeze) / scale * 100.0,
         "sweep": c.sweep_low.clamp(-0.01, 0.02) * 100.0,
+        "offset": c.offset / scale * 100.0,
     }
 
 

@@ -16,12 +16,15 @@ couplings:
   - {joint: dist_1, follows: prox_1, ratio: 0.3333}
   - {joint: dist_2, follows: prox_2, ratio: 0.3333}
   - {joint: dist_3, follows: prox_3, ratio: 0.3333}
-# Ranking weights fitted for this hand (python scripts/fit_ranking.py --gripper barrett on the five
-# best grasps of 384 plans on household-train, every one executed in the harness): top-1 +5.8
-# points in cross-validation over objects, +3.6 on household-val. Without them the planners use the
-# Franka Hand's weights (shapegrasp.planners.config.REFERENCE_RANKING); docs/PLANNERS.md.
-ranking: {w_rms: -0.746, w_top_down: 1.449, w_com: 0.070, w_points: 0.275, w_shadow: 0.587, w_alignment: -0.328,
-          w_touch: 1.534, w_seen_both: -0.149, w_lever: -0.006, w_engagement: -0.089, w_margin: -0.038, w_sweep: -0.014}
+# Ranking weights fitted for this hand (python scripts/fit_ranking.py --gripper barrett --objective
+# pairwise on the five best grasps of 764 AS-ICP and SGD-ICP plans on household-train, every one
+# executed in the harness). Against the previous fit (without `offset`, on the "held" objective) on
+# 256 household-val partial views per planner: SGD-ICP 144 -> 162, AS-ICP 156 -> 155, hybrid
+# 160 -> 160. Without them the planners use the Franka Hand's weights
+# (shapegrasp.planners.config.REFERENCE_RANKING); docs/PLANNERS.md, "Ranking".
+ranking: {w_rms: -0.344, w_top_down: 0.975, w_com: -0.163, w_points: 0.367, w_shadow: 0.324, w_alignment: 0.023,
+          w_touch: 2.133, w_seen_both: -0.083, w_lever: 0.119, w_engagement: -0.024, w_margin: 0.712, w_sweep: 0.349,
+          w_offset: -2.688}
 actuation:
   joints: [spread_1, prox_1, prox_2, prox_3]
   closed: {prox_1: 2.44, prox_2: 2.44, prox_3: 2.44}   # spread holds its preshape value

@@ -14,12 +14,14 @@ sdf_voxel: 0.0025
 max_opening: 0.10
 friction: 1.0
 # Ranking weights fitted for this hand (python scripts/fit_ranking.py --gripper kg3 on the five best
-# grasps of 768 AS-ICP and SGD-ICP plans on household-train, every one executed in the harness; w_touch,
+# grasps of 765 AS-ICP and SGD-ICP plans on household-train, every one executed in the harness; w_touch,
 # 1 for every executed grasp, keeps the reference weight). Against the Franka Hand's weights on
 # household-val partial views (256 views per planner): AS-ICP 60.2 -> 63.3 %, SGD-ICP 64.1 -> 69.1 %,
-# hybrid 71.5 -> 72.7 % (docs/PLANNERS.md, "Ranking").
-ranking: {w_rms: -0.751, w_top_down: 5.224, w_com: -0.151, w_points: -0.306, w_shadow: 0.108, w_alignment: 1.803,
-          w_touch: 1.700, w_seen_both: -0.313, w_lever: -0.135, w_engagement: 0.242, w_margin: 0.150, w_sweep: -0.356}
+# hybrid 71.5 -> 72.7 % for the first fit; refitted with `offset` (the harness of this release, the
+# same 256 views): AS-ICP 172 -> 178, SGD-ICP 182 -> 187, hybrid 189 -> 192 (docs/PLANNERS.md, "Ranking").
+ranking: {w_rms: -0.604, w_top_down: 5.752, w_com: -0.168, w_points: 0.243, w_shadow: -0.057, w_alignment: 2.421,
+          w_touch: 1.700, w_seen_both: -0.567, w_lever: -0.150, w_engagement: 0.227, w_margin: 0.666, w_sweep: -0.401,
+          w_offset: -1.173}
 actuation:
   joints: [finger_1, finger_2, finger_3]
   closed: {finger_1: 1.35, finger_2: 1.35, finger_3: 1.35}
