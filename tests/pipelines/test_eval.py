@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from shapegrasp.errors import CloudError, ConfigError, ObjectError
+from shapegrasp.grippers import load_gripper
 from shapegrasp.jsonsafe import dumps
 from shapegrasp.pipelines.eval import EvalConfig, read_records, run_eval, trial_specs
+from shapegrasp.planners.config import REFERENCE_RANKING
 from shapegrasp.planners.result import PlanResult
 from shapegrasp.planners.topdown import TopDownPlanner
 from shapegrasp.reports.summary import EvalSummary, group_success, summarize, table_5_1
@@ -117,7 +119,9 @@ def test_resume_refuses_a_run_made_with_other_gripper_ranking_weights(tmp_path):
     cfg = _cfg(trials=1, yaws=(0.0,), gripper="kg3")
     run_eval(cfg, tmp_path, planner=TopDownPlanner(), workers=1, progress=False)
     run = json.loads((tmp_path / "run.json").read_text())
-    assert run["config"]["gripper_ranking"]["w_top_down"] == 5.224  # kg3.yaml's, not the reference 2.0
+    own = load_gripper("kg3").description.ranking["w_top_down"]
+    assert own != REFERENCE_RANKING["w_top_down"]
+    assert run["config"]["gripper_ranking"]["w_top_down"] == own  # kg3.yaml's, not the reference
     run["config"]["gripper_ranking"]["w_top_down"] = 2.0  # as before the KG3 had weights of its own
     (tmp_path / "run.json").write_text(json.dumps(run))
     with pytest.raises(ConfigError, match="different run.*gripper_ranking"):
