@@ -236,8 +236,7 @@ def grasp_contacts(
         out["sq"][s : s + chunk] = torch.where(ts > 1.5, ext[0] + ext[1], torch.zeros_like(ss))
         # the material spans y from −ext[1] to ext[0]: off the middle of the opening, one side
         # touches first and pushes it across before the other closes
-        centre_y = 0.5 * (hand.y_plus + hand.y_minus)[pre]
-        out["of"][s : s + chunk] = torch.where(ts > 1.5, (0.5 * (ext[0] - ext[1]) - centre_y).abs(), torch.zeros_like(ss))
+        out["of"][s : s + chunk] = torch.where(ts > 1.5, (0.5 * (ext[0] - ext[1]) - hand.centre[pre, 1]).abs(), torch.zeros_like(ss))
     return GraspContacts(
         region_seen=out["rs"],
         region_shadow=out["rsh"],
