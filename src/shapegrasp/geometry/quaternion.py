@@ -101,8 +101,46 @@ def rotate(q: Array, v: Array) -> Array:
     return v + 2.0 * (w * uv + uuv)
 
 
+def _outer_to_rotmat() -> np.ndarray:
+    """``(16, 9)``: the entries of ``R(q) − I`` as linear combinations of the products ``q_a q_b``
+    (flattened ``4 a + b``), the coefficients of :func:`to_rotmat`'s formula."""
+    C = np.zeros((16, 9))
+    w, x, y, z = range(4)
+    terms = [
+        [(y, y, -2), (z, z, -2)], [(x, y, 2), (w, z, -2)], [(x, z, 2), (w, y, 2)],
+        [(x, y, 2), (w, z, 2)], [(x, x, -2), (z, z, -2)], [(y, z, 2), (w, x, -2)],
+        [(x, z, 2), (w, y, -2)], [(y, z, 2), (w, x, 2)], [(x, x, -2), (y, y, -2)],
+    ]  # fmt: skip
+    for r, entry in enumerate(terms):
+        for a, b, c in entry:
+            C[4 * a + b, r] = c
+    return C
+
+
+_OUTER_TO_ROTMAT = _outer_to_rotmat()
+_EYE9 = np.eye(3).reshape(9)
+
+
+def _torch_consts(dtype, device) -> tuple[Tensor, Tensor]:
+    key = (dtype, device)
+    if key not in _TORCH_CONSTS:
+        _TORCH_CONSTS[key] = (torch.as_tensor(_EYE9, dtype=dtype, device=device), torch.as_tensor(_OUTER_TO_ROTMAT, dtype=dtype, device=device))
+    return _TORCH_CONSTS[key]
+
+
+_TORCH_CONSTS: dict = {}
+
+
 def to_rotmat(q: Array) -> Array:
-    """Rotation matrices ``R (...x3x3)`` of unit quaternions ``q (...x4)``."""
+    """Rotation matrices ``R (...x3x3)`` of unit quaternions ``q (...x4)``.
+
+    For torch tensors the nine entries come from one matrix product of the 16 products
+    ``q_a q_b`` with the formula's coefficients: a couple of operations instead of some 25
+    small ones, which dominate the cost for the few hundred particles of a plan on the CPU."""
+    if not B.is_np(q) and q.dtype in (torch.float32, torch.float64):
+        eye, C = _torch_consts(q.dtype, q.device)
+        qq = (q[..., :, None] * q[..., None, :]).reshape(-1, 16)
+        return torch.addmm(eye, qq, C).reshape(*q.shape[:-1], 3, 3)
     w, x, y, z = B.unbind(q)
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z

@@ -42,6 +42,9 @@ def anneal(k: int, total: int, cycles: int, power: float) -> float:
     return (math.fmod(k, period) / period) ** power
 
 
+_UPPER: dict = {}  # (n, device) -> flat indices of an n × n matrix's upper triangle
+
+
 def _median_bandwidth(d: Tensor, n: int) -> Tensor:
     """Median heuristic per block: median of the off-diagonal entries / log(n + 1).
 
@@ -49,8 +52,11 @@ def _median_bandwidth(d: Tensor, n: int) -> Tensor:
     its median (``n (n − 1) / 2`` entries, odd or even) is the same value as the lower middle one
     of the doubled set, read from half as many entries."""
     P = d.shape[0]
-    iu = torch.triu_indices(n, n, 1, device=d.device)
-    med = d.reshape(P, n * n)[:, iu[0] * n + iu[1]].median(dim=1).values
+    key = (n, d.device)
+    if key not in _UPPER:
+        iu = torch.triu_indices(n, n, 1, device=d.device)
+        _UPPER[key] = iu[0] * n + iu[1]
+    med = d.reshape(P, n * n).index_select(1, _UPPER[key]).median(dim=1).values
     return (med / math.log(n + 1)).clamp_min(1e-12).view(P, 1, 1)
 
 

@@ -131,6 +131,19 @@ class GraspContacts:
         return GraspContacts(**{f.name: torch.cat([getattr(self, f.name), getattr(other, f.name)]) for f in fields(self)})
 
 
+def in_box(local: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
+    """``(c, K)`` bool: whether each point of ``local`` — :func:`shared_points_local`'s ``(c, K, 3)``
+    view of ``(K, c, 3)`` memory — lies in its frame's box ``lo[a] ≤ p ≤ hi[a]`` (``(c, 3)`` each).
+
+    Compared one coordinate at a time over contiguous ``(K, c)`` planes: the same tests as
+    ``((local >= lo) & (local <= hi)).all(-1)``, whose reduction over 3-wide rows costs twice as much."""
+    m = local.permute(1, 0, 2)  # (K, c, 3), the memory order
+    ok = (m[..., 0] >= lo[:, 0]) & (m[..., 0] <= hi[:, 0])
+    for i in (1, 2):
+        ok &= (m[..., i] >= lo[:, i]) & (m[..., i] <= hi[:, i])
+    return ok.T.contiguous()
+
+
 def grasp_contacts(
     theta: Tensor,
     preshape: Tensor,
@@ -173,7 +186,7 @@ def grasp_contacts(
         R = Q.to_rotmat(th[:, 3:])  # (c, 3, 3)
         local = shared_points_local(P, R, -(th[:, None, :3] @ R).squeeze(1))  # (c, K, 3) TCP frame
         lo, hi = lo_all[pre][:, None], hi_all[pre][:, None]
-        inr = ((local >= lo) & (local <= hi)).all(-1)  # (c, K)
+        inr = in_box(local, lo_all[pre], hi_all[pre])  # (c, K)
         # Everything below looks only at the points between the fingers, a few hundred of the
         # K: pack them into (c, W) rows (W the fullest region) padded with masked-out slots, so
         # the per-side analysis runs over W columns instead of K. Every reduction is over the
@@ -287,7 +300,7 @@ def roll_to_surface(
         c = len(th)
         R = Q.to_rotmat(th[:, 3:])  # (c, 3, 3)
         local = shared_points_local(points, R, -(th[:, None, :3] @ R).squeeze(1))  # (c, N, 3)
-        inr = ((local >= lo_all[pre][:, None]) & (local <= hi_all[pre][:, None])).all(-1).to(dt)  # (c, N)
+        inr = in_box(local, lo_all[pre], hi_all[pre]).to(dt)  # (c, N)
         n_loc = (normals @ R.permute(1, 0, 2).reshape(3, 3 * c)).view(-1, c, 3)  # (N, c, 3) normals, hand frame
         nx, ny = n_loc[..., 0].T, n_loc[..., 1].T  # (c, N)
         mxx, myy, mxy = (inr * nx * nx).sum(1), (inr * ny * ny).sum(1), (inr * nx * ny).sum(1)

@@ -40,13 +40,13 @@ class History:
     energy: list[float] = field(default_factory=list)  # the hybrid: mean learned energy, per iteration that used it
 
 
-def hand_min_z(pb: Problem, theta: Tensor, preshape: Tensor | None = None, R: Tensor | None = None) -> Tensor:
-    """Lowest z of each particle's hand (its convex-hull vertices), m."""
+def hand_min_z(pb: Problem, theta: Tensor, preshape: Tensor | None = None, R: Tensor | None = None, points: str = "hull") -> Tensor:
+    """Lowest z of each particle's hand, m: over its convex-hull vertices, or with ``points="sweep"``
+    over those of the hand while it closes (:attr:`Problem.sweep_tcp`)."""
     pre = pb.preshape if preshape is None else preshape
-    # only the z row of R matters: z = r₃ · v + t_z
+    # only the z row of R matters: z = r₃ · v + t_z, and min_v (r₃ · v + t_z) = min_v (r₃ · v) + t_z
     r3 = (Q.to_rotmat(theta[:, 3:]) if R is None else R)[:, 2, :]  # (J, 3)
-    z = torch.baddbmm(theta[:, 2:3, None], pb.hull_tcp[pre], r3[:, :, None]).squeeze(-1)  # (J, Nh)
-    return z.min(dim=1).values
+    return pb.lowest(r3, pre, points) + theta[:, 2]
 
 
 def evaluate(pb: Problem, theta: Tensor, batch_fraction: float, w_com: float, w_ct: float, margin: float = 0.0) -> Step:

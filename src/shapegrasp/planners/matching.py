@@ -91,12 +91,16 @@ class _Indexer:
         # float strides: exact for flat indices below 2**24 (float32) / 2**53 (float64)
         self.strides = torch.tensor([1.0, nx, nx * ny], dtype=dtype, device=device)
         self.stride_y, self.stride_z = float(nx), float(nx * ny)
+        self.bounds = (float(nx - 1), float(ny - 1), float(nz - 1))
 
     def __call__(self, q: Tensor, offset: Tensor | None = None) -> Tensor:
-        u = torch.addcmul(self.offset, q, self.scale).round_().clamp_(self.zero, self.upper)
-        # x + nx y + nx ny z: exact in floating point (integers), and faster than a product with
-        # the strides over 3-wide rows
-        flat = torch.add(u[..., 0], u[..., 1], alpha=self.stride_y).add_(u[..., 2], alpha=self.stride_z)
+        u = torch.addcmul(self.offset, q, self.scale).round_()
+        # each coordinate clamped to its scalar bound (a clamp to per-column tensor bounds over
+        # 3-wide rows costs five times as much), then x + nx y + nx ny z: exact in floating point
+        # (integers), and faster than a product with the strides over 3-wide rows
+        (bx, by, bz) = self.bounds
+        x, y, z = u[..., 0].clamp(0.0, bx), u[..., 1].clamp(0.0, by), u[..., 2].clamp(0.0, bz)
+        flat = torch.add(x, y, alpha=self.stride_y).add_(z, alpha=self.stride_z)
         if offset is not None:
             flat += offset
         return flat.long()
@@ -494,15 +498,18 @@ def collide(
     vals, cells = sdf.lookup_frames(points_obj, R, tcp[pre] - (th[:, None, :3] @ R).squeeze(1), pre)  # (A, M)
     # the values are a view of (M, A)-ordered memory: the tests and reductions below run in that order
     vals, cells = vals.T, cells.permute(1, 0, 2)  # (M, A) contiguous, (M, A, 3)
-    hit = vals < margin
-    m_col, a_col = hit.nonzero(as_tuple=True)
-    if a_col.numel() == 0:
+    # a particle collides when its smallest value is below the margin: one reduction decides it,
+    # and the colliding pairs are only looked for when the gradient needs them
+    low = vals.amin(0)  # (A,)
+    any_hit = low < margin
+    if not bool(any_hit.any()):
         return CollisionResult(colliding, grad, loss, depth)
-    any_hit = hit.any(0)
     colliding[idx] = any_hit
-    depth[idx] = torch.where(any_hit, vals.min(0).values.clamp(max=0.0), torch.zeros_like(vals[0]))
+    depth[idx] = torch.where(any_hit, low.clamp(max=0.0), torch.zeros_like(low))
     if not with_grad:
         return CollisionResult(colliding, grad, loss, depth)
+    hit = vals < margin
+    m_col, a_col = hit.nonzero(as_tuple=True)
     # nearest inner-surface point of each colliding object point, both in the gripper frame: the
     # residual e = R (s − tcp) + t − r is R (s − p_grip), so the pairs are summed in the hand's
     # frame and each particle's sums are rotated once, instead of rotating every pair
@@ -513,7 +520,7 @@ def collide(
     s_grip = torch.index_select(S.reshape(-1, 3), 0, pre_k * Ns + s_idx)  # (K, 3)
     e_l = s_grip - p_grip  # Rᵀ e
     s_local = s_grip - torch.index_select(tcp, 0, pre_k)  # (K, 3) in the TCP frame
-    n_col = hit.sum(0).clamp_min(1).to(dt)  # (A,)
+    n_col = torch.bincount(a_col, minlength=len(idx)).clamp_min(1).to(dt)  # (A,) colliding points per particle
     we = e_l / torch.index_select(n_col, 0, a_col)[:, None]
     # Σ w e, Σ w e s_localᵀ and Σ w ‖e‖² of every particle in one scatter of 13 columns
     pairs = torch.cat([we, (we[:, :, None] * s_local[:, None, :]).reshape(-1, 9), (we * e_l).sum(-1, keepdim=True)], dim=1)

@@ -121,6 +121,39 @@ class Problem:
             self.__dict__["_blocks_for"] = pre
         return self.__dict__["_blocks"]
 
+    def runs_of(self, preshape: Tensor) -> Tensor | None:
+        """The preshape of each run when ``preshape`` comes in contiguous runs of one preshape, all
+        of the same length (a plan from scratch, the hybrid); None otherwise. Memoised for the
+        problem's own assignment."""
+        own = preshape is self.preshape
+        if own and self.__dict__.get("_runs_for") is preshape:
+            return self.__dict__["_runs"]
+        runs, counts = torch.unique_consecutive(preshape, return_counts=True)
+        out = runs if len(counts) and bool((counts == counts[0]).all()) else None
+        if own:
+            self.__dict__["_runs"], self.__dict__["_runs_for"] = out, preshape
+        return out
+
+    def lowest(self, direction: Tensor, preshape: Tensor, points: str = "hull") -> Tensor:
+        """``min_v d_j · v`` over each pose's hand points ``v`` (TCP frame; ``points``: ``"hull"``,
+        :attr:`hull_tcp`, or ``"sweep"``, :attr:`sweep_tcp`) for directions ``d (J, 3)`` — with
+        ``d`` the world's z axis in the hand's frame, how far the hand reaches below its TCP.
+
+        One matrix product per run of a preshape (:meth:`runs_of`), else one against every
+        preshape's points whose per-preshape minima are then picked: a batch of ``J`` products
+        of an ``(Nh, 3)`` block with a 3-vector costs up to ten times as much on the CPU."""
+        cache = self.__dict__.setdefault("_lowest_points", {})
+        if points not in cache:
+            V = self.hull_tcp if points == "hull" else self.sweep_tcp  # (P, Nv, 3); padding repeats a real point
+            cache[points] = (V.transpose(1, 2).contiguous(), V.reshape(-1, 3).T.contiguous())
+        VT, flat = cache[points]  # (P, 3, Nv), (3, P Nv)
+        J, (P, _, Nv) = direction.shape[0], VT.shape
+        runs = self.runs_of(preshape)
+        if runs is not None:
+            B = len(runs)
+            return torch.bmm(direction.reshape(B, J // B, 3), VT[runs]).amin(2).reshape(J)
+        return (direction @ flat).view(J, P, Nv).amin(2).gather(1, preshape[:, None]).squeeze(1)
+
     def collision_batch(self) -> Tensor:
         """A fresh random subset of the collision points (``col_count`` of them)."""
         if self.col_count >= len(self.col_pool):

@@ -263,9 +263,9 @@ def _approach_above_table(pb: Problem, theta: Tensor, preshape: Tensor, distance
     if not pb.has_table:
         return ok
     R = Q.to_rotmat(theta[:, 3:])
+    low = pb.lowest(R[:, 2, :], preshape)  # the hand's reach below its TCP: the same at every distance
     for d in distances:
-        th_d = torch.cat([theta[:, :3] - d * R[:, :, 2], theta[:, 3:]], dim=-1)
-        ok &= hand_min_z(pb, th_d, preshape, R=R) >= 0
+        ok &= low + (theta[:, 2] - d * R[:, 2, 2]) >= 0
     return ok
 
 
@@ -475,8 +475,7 @@ def contacts_of(pb: Problem, theta: Tensor, preshape: Tensor):
     hand = hand_geometry(pb.gripper, pb.device, pb.dtype)
     low = None
     if pb.has_table:
-        r3 = Q.to_rotmat(theta[:, 3:])[:, 2, :]  # (J, 3): only z matters
-        low = torch.baddbmm(theta[:, 2:3, None], pb.sweep_tcp[preshape], r3[:, :, None]).squeeze(-1).amin(1)
+        low = hand_min_z(pb, theta, preshape, points="sweep")
     return grasp_contacts(
         theta,
         preshape,
