@@ -124,7 +124,10 @@ _EYE9 = np.eye(3).reshape(9)
 def _torch_consts(dtype, device) -> tuple[Tensor, Tensor]:
     key = (dtype, device)
     if key not in _TORCH_CONSTS:
-        _TORCH_CONSTS[key] = (torch.as_tensor(_EYE9, dtype=dtype, device=device), torch.as_tensor(_OUTER_TO_ROTMAT, dtype=dtype, device=device))
+        _TORCH_CONSTS[key] = (
+            torch.as_tensor(_EYE9, dtype=dtype, device=device),
+            torch.as_tensor(_OUTER_TO_ROTMAT, dtype=dtype, device=device),
+        )
     return _TORCH_CONSTS[key]
 
 
