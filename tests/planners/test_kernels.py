@@ -248,3 +248,56 @@ def test_median_bandwidth_is_the_off_diagonal_median(n):
         off = ~torch.eye(n, dtype=torch.bool)
         want = (d[:, off].reshape(4, -1).median(dim=1).values / np.log(n + 1)).clamp_min(1e-12)
         assert torch.equal(_median_bandwidth(d, n).view(4), want)
+
+
+@pytest.mark.parametrize("points", ["hull", "sweep"])
+@pytest.mark.parametrize("layout", ["runs", "mixed", "one"])
+def test_lowest_point_is_the_minimum_over_the_hands_points(problem, points, layout):
+    """The hand's lowest point from one product per run of a preshape, or from the product with
+    every preshape's points, is the minimum of ``z`` over that preshape's own points."""
+    from shapegrasp.planners.icp import hand_min_z
+
+    pb = problem
+    th = _poses(pb, 0.05, seed=3)
+    gen = torch.Generator().manual_seed(4)
+    pre = {
+        "runs": pb.preshape,  # equal contiguous runs: the plan's own layout
+        "mixed": torch.randint(pb.P, (th.shape[0],), generator=gen),
+        "one": torch.full((th.shape[0],), pb.P - 1, dtype=pb.preshape.dtype),
+    }[layout]
+    V = (pb.hull_tcp if points == "hull" else pb.sweep_tcp)[pre]  # (J, Nv, 3)
+    ref = (Q.rotate(th[:, None, 3:], V) + th[:, None, :3])[..., 2].amin(1)
+    got = hand_min_z(pb, th, pre, points=points)
+    assert got.shape == ref.shape
+    assert torch.allclose(got, ref, atol=1e-6)
+
+
+def test_in_box_equals_the_three_wide_test(problem):
+    from shapegrasp.planners.contact import in_box
+    from shapegrasp.planners.matching import shared_points_local
+
+    pb = problem
+    th = _poses(pb, 0.02, seed=5)
+    R = Q.to_rotmat(th[:, 3:])
+    local = shared_points_local(pb.scene_points, R, -(th[:, None, :3] @ R).squeeze(1))  # (A, M, 3)
+    lo = torch.tensor([-0.01, -0.04, -0.03]).expand(th.shape[0], 3) + 0.005 * torch.rand(th.shape[0], 3)
+    hi = lo + torch.tensor([0.02, 0.08, 0.05])
+    ref = ((local >= lo[:, None]) & (local <= hi[:, None])).all(-1)
+    got = in_box(local, lo, hi)
+    assert torch.equal(got, ref) and bool(ref.any()) and not bool(ref.all())
+
+
+def test_rotation_matrices_of_torch_and_numpy_agree():
+    rng = np.random.default_rng(0)
+    qn = rng.normal(size=(2, 32, 4))
+    qn /= np.linalg.norm(qn, axis=-1, keepdims=True)
+    Rn = Q.to_rotmat(qn)
+    for dt, tol in ((torch.float64, 1e-14), (torch.float32, 1e-6)):
+        Rt = Q.to_rotmat(torch.as_tensor(qn, dtype=dt))
+        assert Rt.shape == (2, 32, 3, 3) and Rt.dtype == dt
+        assert np.allclose(Rt.numpy(), Rn, atol=tol)
+    assert Q.to_rotmat(torch.zeros(0, 4)).shape == (0, 3, 3)
+    # differentiable (the energy model's pose gradients go through it)
+    qt = torch.as_tensor(qn[0], dtype=torch.float64).requires_grad_()
+    Q.to_rotmat(qt).sum().backward()
+    assert qt.grad is not None and torch.isfinite(qt.grad).all()
