@@ -121,6 +121,9 @@ _OUTER_TO_ROTMAT = _outer_to_rotmat()
 _EYE9 = np.eye(3).reshape(9)
 
 
+_TORCH_CONSTS: dict = {}  # (dtype, device) -> the identity and the coefficients as tensors
+
+
 def _torch_consts(dtype, device) -> tuple[Tensor, Tensor]:
     key = (dtype, device)
     if key not in _TORCH_CONSTS:
@@ -129,9 +132,6 @@ def _torch_consts(dtype, device) -> tuple[Tensor, Tensor]:
             torch.as_tensor(_OUTER_TO_ROTMAT, dtype=dtype, device=device),
         )
     return _TORCH_CONSTS[key]
-
-
-_TORCH_CONSTS: dict = {}
 
 
 def to_rotmat(q: Array) -> Array:

@@ -114,11 +114,9 @@ class Problem:
         of the same length (a plan from scratch: preshape-major; the hybrid: one run); None
         otherwise. Computed once per preshape assignment."""
         if self.__dict__.get("_blocks_for") is not self.preshape:
-            pre = self.preshape
-            runs, counts = torch.unique_consecutive(pre, return_counts=True)
-            same = bool((counts == counts[0]).all()) if len(counts) else False
-            self.__dict__["_blocks"] = (self.S_tcp[runs], self.S_w[runs]) if same else None
-            self.__dict__["_blocks_for"] = pre
+            runs = self.runs_of(self.preshape)
+            self.__dict__["_blocks"] = None if runs is None else (self.S_tcp[runs], self.S_w[runs])
+            self.__dict__["_blocks_for"] = self.preshape
         return self.__dict__["_blocks"]
 
     def runs_of(self, preshape: Tensor) -> Tensor | None:
@@ -142,6 +140,8 @@ class Problem:
         One matrix product per run of a preshape (:meth:`runs_of`), else one against every
         preshape's points whose per-preshape minima are then picked: a batch of ``J`` products
         of an ``(Nh, 3)`` block with a 3-vector costs up to ten times as much on the CPU."""
+        if points not in ("hull", "sweep"):
+            raise ValueError(f"points must be 'hull' or 'sweep', got {points!r}")
         cache = self.__dict__.setdefault("_lowest_points", {})
         if points not in cache:
             V = self.hull_tcp if points == "hull" else self.sweep_tcp  # (P, Nv, 3); padding repeats a real point
