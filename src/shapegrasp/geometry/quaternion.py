@@ -101,26 +101,38 @@ def rotate(q: Array, v: Array) -> Array:
     return v + 2.0 * (w * uv + uuv)
 
 
+def _rotmat_formula(q: Array) -> Array:
+    """``R(q)`` entry by entry (``...x3x3``): the one statement of the formula."""
+    w, x, y, z = B.unbind(q)
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    rows = [
+        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
+    ]  # fmt: skip
+    return B.stack(rows).reshape(*q.shape[:-1], 3, 3)
+
+
+_EYE9 = np.eye(3).reshape(9)
+
+
 def _outer_to_rotmat() -> np.ndarray:
     """``(16, 9)``: the entries of ``R(q) − I`` as linear combinations of the products ``q_a q_b``
-    (flattened ``4 a + b``), the coefficients of :func:`to_rotmat`'s formula."""
+    (flattened ``4 a + b``, ``a ≤ b``), read off :func:`_rotmat_formula`, a quadratic form in
+    ``q``: ``f(e_a)`` gives the square terms, ``f(e_a + e_b) − f(e_a) − f(e_b)`` the cross terms."""
+    f = lambda v: _rotmat_formula(v).reshape(9) - _EYE9  # noqa: E731
+    E = np.eye(4)
     C = np.zeros((16, 9))
-    w, x, y, z = range(4)
-    terms = [
-        [(y, y, -2), (z, z, -2)], [(x, y, 2), (w, z, -2)], [(x, z, 2), (w, y, 2)],
-        [(x, y, 2), (w, z, 2)], [(x, x, -2), (z, z, -2)], [(y, z, 2), (w, x, -2)],
-        [(x, z, 2), (w, y, -2)], [(y, z, 2), (w, x, 2)], [(x, x, -2), (y, y, -2)],
-    ]  # fmt: skip
-    for r, entry in enumerate(terms):
-        for a, b, c in entry:
-            C[4 * a + b, r] = c
+    for a in range(4):
+        C[5 * a] = f(E[a])
+        for b in range(a + 1, 4):
+            C[4 * a + b] = f(E[a] + E[b]) - f(E[a]) - f(E[b])
     return C
 
 
 _OUTER_TO_ROTMAT = _outer_to_rotmat()
-_EYE9 = np.eye(3).reshape(9)
-
-
 _TORCH_CONSTS: dict = {}  # (dtype, device) -> the identity and the coefficients as tensors
 
 
@@ -144,16 +156,7 @@ def to_rotmat(q: Array) -> Array:
         eye, C = _torch_consts(q.dtype, q.device)
         qq = (q[..., :, None] * q[..., None, :]).reshape(-1, 16)
         return torch.addmm(eye, qq, C).reshape(*q.shape[:-1], 3, 3)
-    w, x, y, z = B.unbind(q)
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    rows = [
-        1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
-        2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
-        2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy),
-    ]  # fmt: skip
-    return B.stack(rows).reshape(*q.shape[:-1], 3, 3)
+    return _rotmat_formula(q)
 
 
 def from_rotmat(R: Array) -> Array:

@@ -185,8 +185,9 @@ def grasp_contacts(
         c = len(th)
         R = Q.to_rotmat(th[:, 3:])  # (c, 3, 3)
         local = shared_points_local(P, R, -(th[:, None, :3] @ R).squeeze(1))  # (c, K, 3) TCP frame
-        lo, hi = lo_all[pre][:, None], hi_all[pre][:, None]
-        inr = in_box(local, lo_all[pre], hi_all[pre])  # (c, K)
+        lo_c, hi_c = lo_all[pre], hi_all[pre]  # (c, 3)
+        lo, hi = lo_c[:, None], hi_c[:, None]
+        inr = in_box(local, lo_c, hi_c)  # (c, K)
         # Everything below looks only at the points between the fingers, a few hundred of the
         # K: pack them into (c, W) rows (W the fullest region) padded with masked-out slots, so
         # the per-side analysis runs over W columns instead of K. Every reduction is over the
