@@ -98,10 +98,38 @@ def test_clearance_reads_the_grid_up_to_its_reach(problem):
     assert bool((full < 0).any()) and bool(((full >= 0) & (full < reach)).any()) and bool((full >= reach).any())
     assert torch.equal(clearance(pb, th, pb.preshape), torch.clamp(full, max=reach))
     c, along = swept_clearance(pb, th, pb.preshape, [0.03, 0.06], 0.0)
-    assert torch.equal(c, torch.clamp(full, max=reach))
-    assert not bool(along[full < 0].any())  # a hand in collision at the grasp is not tested further
+    free = full >= 0
+    assert torch.equal(c[free], torch.clamp(full, max=reach)[free])
+    # a hand in collision at the grasp is not tested further: the screen's subset of C shows most
+    # of them (its value is negative, no deeper than the exact one), the rest are read in full
+    hit = ~free
+    assert bool((c[hit] < 0).all()) and bool((c[hit] >= full[hit]).all())
+    assert bool((c[hit] > full[hit]).any()) and bool((c[hit] == full[hit]).any())
+    assert not bool(along[hit].any())
+    # without the approach the clearance is read in full for every pose
+    assert torch.equal(swept_clearance(pb, th, pb.preshape, [], 0.0)[0], torch.clamp(full, max=reach))
     # a margin beyond the grid's reach reads everything
     assert torch.equal(clearance(pb, th, pb.preshape, margin=1.0), _clearance_everywhere(pb, th, pb.preshape, 64, 1.0))
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.004])
+def test_the_screen_changes_no_verdict(problem, margin, monkeypatch):
+    """Reading every 4th point of C first and the rest only for the poses it leaves free gives
+    the verdicts and the free poses' clearances of reading all of C for every pose (the margin
+    applies along the approach; the screen's rejection is by the grasp pose's sign alone)."""
+    from shapegrasp.planners.problem import Problem
+    from shapegrasp.planners.select import grasp_free
+
+    pb = problem
+    th = _poses(pb, 0.06, seed=4)
+    th[:, 2] = th[:, 2].clamp_min(0.015)
+    pre = pb.preshape
+    c, ok = grasp_free(pb, th, pre, margin=margin)
+    monkeypatch.setattr(Problem, "screen_points", lambda self, m=0.0: self.exact_points(m)[:0])  # screens nothing
+    c_all, ok_all = grasp_free(pb, th, pre, margin=margin)
+    assert torch.equal(ok, ok_all)
+    assert torch.equal(c[ok], c_all[ok])
+    assert 0 < int(ok.sum()) < len(th) and int((c_all < 0).sum()) > len(th) // 4  # many are screened out
 
 
 def test_swept_field_bounds_the_grid_at_every_shift(problem):

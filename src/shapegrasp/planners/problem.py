@@ -23,6 +23,9 @@ from shapegrasp.planners.matching import FIELD_MARGIN, ObjectField, StackedField
 __all__ = ["Problem", "build_problem", "problem_for", "problem_with_particles", "initial_tcp_poses", "facing_direction", "shadow_points"]
 
 
+SCREEN_STRIDE = 4  # the exact test's first read: every 4th point of C
+
+
 @dataclass
 class Problem:
     """Tensors of one planning problem (planning frame: z up, table at z = 0 when present)."""
@@ -98,6 +101,15 @@ class Problem:
         if key not in cache:
             C = self.scene_points
             cache[key] = C[C[:, 2] >= -max(key, 0.0)] if self.has_table else C
+        return cache[key]
+
+    def screen_points(self, margin: float = 0.0) -> Tensor:
+        """Every :data:`SCREEN_STRIDE`-th point of :meth:`exact_points`: the exact test reads
+        these first and the rest only for the poses they leave free."""
+        cache = self.__dict__.setdefault("_screen_points", {})
+        key = float(margin)
+        if key not in cache:
+            cache[key] = self.exact_points(margin)[::SCREEN_STRIDE].contiguous()
         return cache[key]
 
     def inner_surface(self) -> tuple[Tensor, Tensor]:

@@ -98,7 +98,11 @@ def swept_clearance(
     one pass over C: ``(clearance (J,), along (J,) bool)``.
 
     ``clearance`` is the smallest SDF value over C at each pose (trilinear near the surface, the
-    nearest cell elsewhere), up to the grid's reach (``border_min``); ``along`` whether the hand,
+    nearest cell elsewhere), up to the grid's reach (``border_min``). With ``distances`` and
+    ``from_free``, every :data:`~shapegrasp.planners.problem.SCREEN_STRIDE`-th point of C is read
+    first, and a pose that already holds one of them is not read further: its clearance is that
+    subset's, negative and no smaller than the exact one (nothing reads a colliding pose's value
+    beyond its sign). ``along`` whether the hand,
     moved back by every one of ``distances`` along its approach axis (−z), keeps C ``margin``
     away, for the poses in ``gate`` (default all) that are free at the grasp (clearance ≥ 0; any
     with ``from_free`` False); the others are False (True for all when ``distances`` is empty).
@@ -129,26 +133,31 @@ def swept_clearance(
         lo = torch.tensor([0.0, 0.0, -swept.below], dtype=theta.dtype, device=theta.device)
         w_base = float(swept.below * nx * ny)
         float_index = theta.dtype == torch.float64 or swept.values.numel() < FLOAT32_EXACT_INDEX
+    screen = pb.screen_points(margin) if from_free and shift else None
     for s in range(0, J, chunk):
-        th, pre = theta[s : s + chunk], preshape[s : s + chunk]
-        A = len(th)
-        R = Q.to_rotmat(th[:, 3:])
-        offset = pb.tcp[pre] - (th[:, None, :3] @ R).squeeze(1)
-        u = sdf.frame_cells(C, R, offset).view(-1, A, 3)  # (M, A, 3) cells at the grasp
-        ux, uy, uz = u.unbind(-1)
-        inside = (ux > -1) & (ux < nx) & (uy > -1) & (uy < ny) & (uz > -1 - back) & (uz < nz)
-        pair = inside.view(-1).nonzero().squeeze(-1)  # m * A + a
-        a_i = pair % A
-        uk = u.view(-1, 3).index_select(0, pair)  # (K, 3)
-        pre_k = pre[a_i]
-        base = (pre_k * sdf.cells).to(theta.dtype)
-        c = clear[s : s + A].scatter_reduce(0, a_i, _read(sdf, idx, uk, pre_k, base), "amin")
-        clear[s : s + A] = c
+        ids = torch.arange(s, min(s + chunk, J), device=theta.device)
+        if screen is not None:
+            # most of the best-scored candidates hold points of C inside the hand: a read of every
+            # SCREEN_STRIDE-th point finds them, and only the others are read in full (a pose
+            # with a point of the subset inside it has one in C: the same answer, for less)
+            _, _, _, _, sub = _grasp_reads(pb, idx, screen, theta[ids], preshape[ids], clear[ids], 0.0)
+            clear[ids] = sub
+            live = sub >= 0
+            if gate is not None:
+                live &= gate[ids]
+            ids = ids[live]
+            if ids.numel() == 0:
+                continue
+        a_i, uk, pre_k, base, c = _grasp_reads(
+            pb, idx, C, theta[ids], preshape[ids], torch.full((len(ids),), reach, dtype=theta.dtype, device=theta.device), back
+        )
+        A = len(ids)
+        clear[ids] = c
         if not shift:
             continue
         tested = c >= 0 if from_free else torch.ones(A, dtype=torch.bool, device=theta.device)
         if gate is not None:
-            tested &= gate[s : s + A]
+            tested &= gate[ids]
         cell = uk.round().clamp_(lo, idx.upper)
         if float_index:
             flat = (cell @ idx.strides + (w_base + (pre_k * swept.cells).to(theta.dtype))).long()
@@ -162,8 +171,30 @@ def swept_clearance(
         for dz in shift:
             vals = _read(sdf, idx, uk + torch.tensor([0.0, 0.0, dz], dtype=uk.dtype, device=uk.device), pre_k, base)
             blocked[a_k[vals < margin]] = True
-        along[s : s + A] = ~blocked
+        along[ids] = ~blocked
     return clear, along
+
+
+def _grasp_reads(pb: Problem, idx, points: Tensor, theta: Tensor, preshape: Tensor, start: Tensor, back: float):
+    """The points that land inside the hand's SDF grid at each pose, or within ``back`` cells
+    below it (the approach moves them up into it), and each pose's smallest value over them.
+
+    Returns the pairs' pose indices ``(K,)``, cell coordinates ``(K, 3)``, preshapes, flat grid
+    offsets, and the values ``start.scatter_reduce(amin)`` of each pose (``start``: a pose
+    with no point in the grid reads that)."""
+    sdf = pb.sdf
+    nx, ny, nz = sdf.spec.shape
+    A = theta.shape[0]
+    R = Q.to_rotmat(theta[:, 3:])
+    u = sdf.frame_cells(points, R, pb.tcp[preshape] - (theta[:, None, :3] @ R).squeeze(1)).view(-1, A, 3)  # (M, A, 3) at the grasp
+    ux, uy, uz = u.unbind(-1)
+    inside = (ux > -1) & (ux < nx) & (uy > -1) & (uy < ny) & (uz > -1 - back) & (uz < nz)
+    pair = inside.view(-1).nonzero().squeeze(-1)  # m * A + a
+    a_i = pair % A
+    uk = u.view(-1, 3).index_select(0, pair)  # (K, 3)
+    pre_k = preshape[a_i]
+    base = (pre_k * sdf.cells).to(theta.dtype)
+    return a_i, uk, pre_k, base, start.scatter_reduce(0, a_i, _read(sdf, idx, uk, pre_k, base), "amin")
 
 
 def _swept_everywhere(pb: Problem, theta, preshape, distances, margin: float, gate, from_free: bool, chunk: int) -> tuple[Tensor, Tensor]:
