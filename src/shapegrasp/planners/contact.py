@@ -185,9 +185,8 @@ def grasp_contacts(
         c = len(th)
         R = Q.to_rotmat(th[:, 3:])  # (c, 3, 3)
         local = shared_points_local(P, R, -(th[:, None, :3] @ R).squeeze(1))  # (c, K, 3) TCP frame
-        lo_c, hi_c = lo_all[pre], hi_all[pre]  # (c, 3)
-        lo, hi = lo_c[:, None], hi_c[:, None]
-        inr = in_box(local, lo_c, hi_c)  # (c, K)
+        lo, hi = lo_all[pre], hi_all[pre]  # (c, 3)
+        inr = in_box(local, lo, hi)  # (c, K)
         # Everything below looks only at the points between the fingers, a few hundred of the
         # K: pack them into (c, W) rows (W the fullest region) padded with masked-out slots, so
         # the per-side analysis runs over W columns instead of K. Every reduction is over the
@@ -206,9 +205,9 @@ def grasp_contacts(
         cos_r[a_r, slot] = (Nrm @ R[:, :, 1].T).T[a_r, k_r]  # normal · closing axis
         out["rs"][s : s + chunk] = (reg & seen_r).sum(1).to(dt)
         zmin = torch.where(reg, pts[..., 2], torch.full_like(pts[..., 2], math.inf)).amin(1)
-        out["en"][s : s + chunk] = torch.where(torch.isfinite(zmin), hi[:, 0, 2] - zmin, torch.zeros_like(zmin))
+        out["en"][s : s + chunk] = torch.where(torch.isfinite(zmin), hi[:, 2] - zmin, torch.zeros_like(zmin))
         c_loc = ((com - th[:, :3])[:, None] @ R).squeeze(1)  # (c, 3) CoM in the TCP frame
-        mid = 0.5 * (lo + hi).squeeze(1)
+        mid = 0.5 * (lo + hi)
         out["lv"][s : s + chunk] = torch.stack([c_loc[:, 0] - mid[:, 0], c_loc[:, 2] - mid[:, 2]], -1).norm(dim=-1)
         out["td"][s : s + chunk] = -R[:, 2, 2]
         out["rsh"][s : s + chunk] = (reg & ~seen_r).sum(1).to(dt)
