@@ -55,6 +55,7 @@ def test_single_object_scene_trials_and_views_are_unchanged():
         assert new[k] == old[k], k
     for a, b in zip(new["trials"], old["trials"]):
         assert a.pop("neighbour_shift") == 0.0 and a.pop("neighbour_moved") is False
+        assert a.pop("approach_contact") == "" and a.pop("approach_behind_seen") is None  # recorded since the approach diagnosis
         assert a == b  # every field, the final qpos and object pose exactly
 
 

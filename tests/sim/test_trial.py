@@ -117,6 +117,31 @@ def test_grasp_through_the_object_is_a_collision_on_approach(box_scene, sim_grip
     assert r.failure == "collision on approach"
 
 
+@pytest.mark.parametrize("side, behind", [(-1.0, (0.0, 0.005)), (1.0, (0.03, 0.07))])
+def test_a_collision_on_approach_says_how_far_behind_the_seen_surface_the_hand_met_the_object(side, behind, box_scene, sim_gripper):
+    """The camera looks from -x at a box 5 cm deep; a narrow hand driven horizontally into it from the
+    camera's side meets the surface the camera sees, one driven in from the far side meets the
+    box about its depth behind that surface (the unseen back a partial view leaves out)."""
+    scene, g = box_scene("franka", extents=(0.05, 0.05, 0.12), mass=2.0), sim_gripper("franka")
+    p = g.preshapes[len(g.preshapes) - 1]  # fingers 1.4 cm apart: they hit the face, not straddle the box
+    tip = float(p.points_G[:, 2].max())
+    z = np.array([-side, 0.0, 0.0])  # approach towards the box centre
+    x = np.array([0.0, 0.0, 1.0])
+    R = np.stack([x, np.cross(z, x), z], axis=1)
+    tips = np.array([side * 0.005, 0.0, 0.08])  # fingertips 2 cm inside the box from the face they enter by, the hand clear of the table
+    pose = np.array([*(tips - tip * z), *quat.from_rotmat(R)])
+    camera = np.array([-0.5, 0.0, 0.3])
+    r = run_trial(scene, pose, p.joints, viewpoint=camera)
+    assert r.failure == "collision on approach", (r.failure, r.detail)
+    assert r.approach_contact.startswith("hand/") and behind[0] <= r.approach_behind_seen <= behind[1], (r.approach_behind_seen, r.detail)
+    assert "behind its seen surface" in r.detail
+    d = r.to_dict()
+    assert d["approach_contact"] == r.approach_contact and d["approach_behind_seen"] == pytest.approx(r.approach_behind_seen, abs=1e-6)
+    again = run_trial(scene, pose, p.joints)  # no viewpoint (a full cloud): the part, not the depth
+    assert again.approach_contact == r.approach_contact and again.approach_behind_seen is None
+    assert again.detail.endswith(f"({r.approach_contact} met the object)")
+
+
 def test_pregrasp_in_collision_is_detected(box_scene, sim_gripper):
     scene, g = box_scene("franka"), sim_gripper("franka")
     up = np.array([0.0, 0.0, -0.02, 1.0, 0.0, 0.0, 0.0])  # approach +z from under the table

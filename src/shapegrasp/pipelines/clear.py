@@ -291,7 +291,9 @@ def clear_scene(
         cluster, g = best
         scene.select_target(target)
         start = scene.snapshot()
-        tr = run_trial(scene, np.asarray(g.pose, dtype=np.float64), dict(g.joints), config=config.trial, start=start)
+        tr = run_trial(
+            scene, np.asarray(g.pose, dtype=np.float64), dict(g.joints), config=config.trial, start=start, viewpoint=view.camera_position
+        )
         att.update(
             target=target,
             target_object=names[target],

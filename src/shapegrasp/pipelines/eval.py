@@ -467,7 +467,7 @@ class _Worker:
             "clearance": finite(getattr(g, "clearance", None)),
             "quality": {k: finite(v) for k, v in (getattr(g, "quality", None) or {}).items()},
         }
-        tr = run_trial(scene, np.asarray(g.pose, dtype=np.float64), dict(g.joints), spec.yaw, cfg.trial, start=start)
+        tr = run_trial(scene, np.asarray(g.pose, dtype=np.float64), dict(g.joints), spec.yaw, cfg.trial, start=start, viewpoint=viewpoint)
         rec.update(
             success=tr.success, lifted=tr.lifted, held=tr.held, survived_shake=tr.survived_shake, failure=tr.failure, detail=tr.detail
         )
@@ -478,7 +478,9 @@ class _Worker:
             # the next ranks, each from the same settled state: how much a better ranking could gain
             top = [{"rank": 0, "success": tr.success, "failure": tr.failure, "score": rec["grasp"]["score"]}]
             for k, gk in enumerate(grasps[1 : cfg.execute_top], start=1):
-                tk = run_trial(scene, np.asarray(gk.pose, dtype=np.float64), dict(gk.joints), spec.yaw, cfg.trial, start=start)
+                tk = run_trial(
+                    scene, np.asarray(gk.pose, dtype=np.float64), dict(gk.joints), spec.yaw, cfg.trial, start=start, viewpoint=viewpoint
+                )
                 top.append(
                     {
                         "rank": k,

@@ -638,6 +638,52 @@ class Scene:
             return False, 0.0
         return True, float(max(0.0, -dist[hit].min()))
 
+    def deepest_contact(self, kind_a: str, kind_b: str, max_dist: float = 0.0) -> tuple[str, np.ndarray, float] | None:
+        """The deepest active contact between geoms of ``kind_a`` and ``kind_b`` (kinds as in
+        :meth:`touching`) closer than ``max_dist``: the name of its ``kind_a`` geom (of its body
+        when the geom has none), the contact
+        point (world, m) and its distance (m, negative when they interpenetrate); None when there
+        is none."""
+        d = self.data
+        a, b = self._mask(kind_a), self._mask(kind_b)
+        best = None
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if c.dist > max_dist:
+                continue
+            if a[c.geom1] and b[c.geom2]:
+                gid = c.geom1
+            elif a[c.geom2] and b[c.geom1]:
+                gid = c.geom2
+            else:
+                continue
+            if best is None or c.dist < best[2]:
+                best = (gid, np.array(c.pos, dtype=np.float64), float(c.dist))
+        if best is None:
+            return None
+        gid, pos, dist = best
+        m = self.model
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, gid) or mujoco.mj_id2name(
+            m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[gid])
+        )
+        return name or f"geom {gid}", pos, dist
+
+    def behind_seen(self, viewpoint: np.ndarray, point: np.ndarray) -> float:
+        """How far ``point`` lies behind the first surface (an object or the table) that the ray
+        from ``viewpoint`` towards it meets, m, the hand skipped as the depth camera skips it:
+        about 0 for a point on the surface the camera sees, the depth of unseen material for a
+        point on the object's far side (0 when the ray meets nothing before the point)."""
+        origin = np.asarray(viewpoint, dtype=np.float64)
+        ray = np.asarray(point, dtype=np.float64) - origin
+        length = float(np.linalg.norm(ray))
+        if length < 1e-9:
+            return 0.0
+        groups = np.ones(6, dtype=np.uint8)
+        groups[HAND_GROUP] = 0
+        gid = np.array([-1], dtype=np.int32)
+        hit = mujoco.mj_ray(self.model, self.data, origin, ray / length, groups, 1, -1, gid)
+        return 0.0 if hit < 0 else max(0.0, length - float(hit))
+
     def _mask(self, kind: str) -> np.ndarray:
         if kind == "hand":
             return self.is_hand_geom

@@ -10,6 +10,8 @@ One trial executes one grasp on an object resting on the table:
    command (blocked) or pressing into the table fails with "collision on approach" at once; an
    object pushed more than ``approach_push`` / ``approach_push_angle`` is recorded, and if the
    trial then fails for any later reason the failure is attributed to the approach;
+   a collision on approach names the hand part that pressed deepest into the object and, given
+   the view's ``viewpoint``, how far behind the seen surface it met the object;
 4. **close**: the actuator targets ramp to ``actuation.closed`` (driven joints without a closed
    value hold the preshape); no finger touching the object afterwards is an "empty close";
 5. **lift** 20 cm and **hold** 5 s (thesis: "lift and hold the object for 5 seconds"); losing the
@@ -153,6 +155,8 @@ class TrialResult:
     steps: int = 0  # physics steps taken
     neighbour_shift: float = 0.0  # m, largest displacement of a neighbour from the trial start to the end of the close
     neighbour_moved: bool = False  # neighbour_shift > TrialConfig.neighbour_push
+    approach_contact: str = ""  # "collision on approach": the hand geom that pressed deepest into the object on the way in
+    approach_behind_seen: float | None = None  # m: how far that contact lies behind the surface the camera saw (with a viewpoint)
     trajectory: dict[str, np.ndarray] | None = None  # sampled poses and joints (when recorded)
 
     def to_dict(self) -> dict[str, Any]:
@@ -167,6 +171,8 @@ class TrialResult:
             "neighbour_shift",
         ):
             d[k] = round(float(d[k]), 6)
+        if d["approach_behind_seen"] is not None:
+            d["approach_behind_seen"] = round(float(d["approach_behind_seen"]), 6)
         d["phase_wall"] = {k: round(float(v), 6) for k, v in self.phase_wall.items()}
         return d
 
@@ -253,6 +259,7 @@ def run_trial(
     config: TrialConfig | None = None,
     record: bool = False,
     start=None,
+    viewpoint: np.ndarray | None = None,
 ) -> TrialResult:
     """Execute one grasp in ``scene`` with the object settled at ``yaw_deg``.
 
@@ -266,6 +273,10 @@ def run_trial(
         record: keep a subsampled trajectory in the result.
         start: a :class:`~shapegrasp.sim.scene.SettledState` to start from instead of the settled
             state of ``yaw_deg`` (e.g. :meth:`Scene.moved`).
+        viewpoint: the camera position of the view the grasp was planned from (None: a full
+            cloud). A "collision on approach" then says how far behind the seen surface the hand
+            met the object (``approach_behind_seen``): near 0, the hand ran into what the camera
+            saw; centimetres, into the object's unseen far side.
     """
     cfg = config or TrialConfig()
     wall0 = time.perf_counter()
@@ -299,6 +310,13 @@ def run_trial(
         rise = scene.object_pose()[2] - obj0[2]
         return touching and rise >= cfg.held_min_rise * cfg.lift_height
 
+    def note_contact() -> None:
+        # the deepest the hand has pressed into the object so far (pre-grasp pose and approach):
+        # which part, how deep, and where relative to what the camera saw
+        c = scene.deepest_contact("hand", "object", max_dist=0.001)  # touching within a millimetre
+        if c is not None and ("contact" not in state or c[2] < state["contact"][2]):
+            state["contact"] = (c[0], None if viewpoint is None else scene.behind_seen(viewpoint, c[1]), c[2])
+
     def tick(name: str, t0: float) -> float:
         now = time.perf_counter()
         phase_wall[name] = now - t0
@@ -317,6 +335,9 @@ def run_trial(
         for other in ("table", "object"):
             hit, depth = scene.touching("hand", other, max_dist=0.0)
             if hit and depth > cfg.pregrasp_penetration:
+                if other == "object":
+                    note_contact()
+                    state["object_hit"] = True
                 raise _Abort("collision on approach", f"hand intersects the {other} at the pre-grasp pose ({depth * 1000:.1f} mm)")
         if nb0 is not None:
             neighbour_check()
@@ -336,7 +357,11 @@ def run_trial(
             hand = scene.hand_pose()
             lag = float(np.linalg.norm(hand[:3] - target[:3]))
             ang = math.degrees(quat.geodesic_angle(hand[3:], target[3:]))
+            note_contact()
             if lag > cfg.approach_lag or ang > cfg.approach_lag_angle:
+                state["object_hit"] = (
+                    True  # blocked: by the object, or by the table (then the contact is the object's only if it touched it)
+                )
                 raise _Abort("collision on approach", f"hand blocked {lag * 1000:.1f} mm / {ang:.1f} deg behind its command")
             hit, depth = scene.touching("hand", "table")
             if hit and depth > cfg.approach_table_penetration:
@@ -431,6 +456,11 @@ def run_trial(
         if "push" in state and a.reason in ("empty close", "slip on lift", "drop on shake"):
             res.failure = "collision on approach"
             res.detail = f"{state['push']}, then {a.reason}: {a.detail}"
+        # the object's part in it (not for a hand pressed into the table)
+        if res.failure == "collision on approach" and "contact" in state and ("object_hit" in state or "push" in state):
+            res.approach_contact, res.approach_behind_seen, _ = state["contact"]
+            where = "" if res.approach_behind_seen is None else f" {res.approach_behind_seen * 1000:.0f} mm behind its seen surface"
+            res.detail = f"{res.detail} ({res.approach_contact} met the object{where})"
     except mujoco.FatalError as e:  # pragma: no cover - MuJoCo errors out only on broken states
         res.failure = "unstable simulation"
         res.detail = f"MuJoCo error: {str(e).splitlines()[0] if str(e) else type(e).__name__}"
