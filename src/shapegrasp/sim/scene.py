@@ -641,32 +641,26 @@ class Scene:
     def deepest_contact(self, kind_a: str, kind_b: str, max_dist: float = 0.0) -> tuple[str, np.ndarray, float] | None:
         """The deepest active contact between geoms of ``kind_a`` and ``kind_b`` (kinds as in
         :meth:`touching`) closer than ``max_dist``: the name of its ``kind_a`` geom (of its body
-        when the geom has none), the contact
-        point (world, m) and its distance (m, negative when they interpenetrate); None when there
-        is none."""
+        when the geom has none), the contact point (world, m) and its distance (m, negative when
+        they interpenetrate); None when there is none. Read from the contact arrays as
+        :meth:`contact_pairs` reads them."""
         d = self.data
-        a, b = self._mask(kind_a), self._mask(kind_b)
-        best = None
-        for i in range(d.ncon):
-            c = d.contact[i]
-            if c.dist > max_dist:
-                continue
-            if a[c.geom1] and b[c.geom2]:
-                gid = c.geom1
-            elif a[c.geom2] and b[c.geom1]:
-                gid = c.geom2
-            else:
-                continue
-            if best is None or c.dist < best[2]:
-                best = (gid, np.array(c.pos, dtype=np.float64), float(c.dist))
-        if best is None:
+        n = d.ncon
+        if n == 0:
             return None
-        gid, pos, dist = best
+        geom, dist = np.asarray(d.contact.geom[:n]), np.asarray(d.contact.dist[:n])
+        a, b = self._mask(kind_a), self._mask(kind_b)
+        first = a[geom[:, 0]] & b[geom[:, 1]]  # the kind_a geom is geom1 (else geom2)
+        ok = (first | (a[geom[:, 1]] & b[geom[:, 0]])) & (dist <= max_dist)
+        if not ok.any():
+            return None
+        i = int(np.flatnonzero(ok)[np.argmin(dist[ok])])
+        gid = int(geom[i, 0] if first[i] else geom[i, 1])
         m = self.model
         name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, gid) or mujoco.mj_id2name(
             m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[gid])
         )
-        return name or f"geom {gid}", pos, dist
+        return name or f"geom {gid}", np.array(d.contact.pos[i], dtype=np.float64), float(dist[i])
 
     def behind_seen(self, viewpoint: np.ndarray, point: np.ndarray) -> float:
         """How far ``point`` lies behind the first surface (an object or the table) that the ray
