@@ -177,6 +177,18 @@ def test_user_convex_stl_is_one_piece(tmp_path):
     assert obj.extents == pytest.approx([0.03, 0.04, 0.05])
 
 
+def test_a_gltf_scan_is_read_with_its_y_up_turned_to_z_up(tmp_path):
+    # glTF 2.0 is +y up: a bottle 15 cm tall along the file's y must stand 15 cm tall on the table
+    bottle = trimesh.creation.cylinder(radius=0.03, height=0.15, sections=32)
+    bottle.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))
+    assert bottle.extents == pytest.approx([0.06, 0.15, 0.06], abs=1e-3)
+    path = tmp_path / "bottle.glb"
+    bottle.export(path)
+    obj = load_object(str(path))
+    assert obj.split == "user" and obj.decomposition == "convex"
+    assert obj.extents == pytest.approx([0.06, 0.06, 0.15], abs=1e-3)
+
+
 def test_concave_mesh_goes_through_coacd_once_and_is_cached(tmp_path, monkeypatch):
     monkeypatch.setenv("SHAPEGRASP_CACHE", str(tmp_path / "cache"))
     a = trimesh.creation.box(extents=(0.06, 0.02, 0.02))

@@ -8,7 +8,8 @@ Objects come from three places:
   group per convex piece; their URDFs scale them by 0.015 and give them 0.1 kg.
 * The named graspable models of ``pybullet_data`` (:data:`NAMED_OBJECTS`): their collision meshes
   (``*_vhacd.obj``, ``mug_col.obj``, …) or collision primitives, with their URDF scales and masses.
-* Any user ``.urdf``, ``.obj``, ``.stl`` (or ``.ply``/``.off``) path.
+* Any user ``.urdf``, ``.obj``, ``.stl`` (or ``.ply``/``.off``/``.glb``/``.gltf``) path; glTF, +y up by
+  its specification, is turned to the library's +z up.
 
 A mesh file with several ``o`` (or ``g``) groups is taken as already decomposed: each group becomes
 one convex piece (its convex hull, which is what MuJoCo collides anyway). A single-group mesh that
@@ -72,7 +73,8 @@ __all__ = [
 
 RANDOM_PREFIX = "random_urdfs/"
 DEFAULT_DENSITY = 400.0  # kg/m³ for meshes without a URDF mass (hollow plastic / light wood)
-MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off")
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb", ".gltf")
+GLTF_SUFFIXES = (".glb", ".gltf")  # +y up (the glTF 2.0 specification): turned +90° about x on reading
 
 
 @dataclass(frozen=True)
@@ -313,7 +315,7 @@ def resolve_objects(spec: str | Iterable[str]) -> list[str]:
                 if p.suffix.lower() not in (".urdf",) + MESH_SUFFIXES:
                     raise ObjectError(
                         f"unknown object {s!r}; use a split ({', '.join(ALL_SPLITS)}), random_urdfs/NNN, household/<category>_NN, "
-                        f"one of {', '.join(sorted(NAMED_OBJECTS))}, or a .urdf/.obj/.stl path"
+                        f"one of {', '.join(sorted(NAMED_OBJECTS))}, or a .urdf/.obj/.stl/.ply/.off/.glb/.gltf path"
                     )
                 if not p.is_file():
                     raise ObjectError(f"object file not found: {p}")
@@ -418,7 +420,10 @@ def _read_mesh_groups(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
         raise ObjectError(f"cannot read object mesh {path}: {_first_line(e)}") from None
     if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0 or not np.isfinite(m.vertices).all():
         raise ObjectError(f"object mesh {path} has no usable geometry (no triangles)")
-    return [(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))]
+    v = np.asarray(m.vertices, dtype=np.float64)
+    if path.suffix.lower() in GLTF_SUFFIXES:
+        v = np.c_[v[:, 0], -v[:, 2], v[:, 1]]  # y-up to z-up: R_x(+90°)
+    return [(v, np.asarray(m.faces, dtype=np.int64))]
 
 
 def _hull(verts: np.ndarray) -> trimesh.Trimesh | None:
@@ -753,7 +758,7 @@ def _load_cached(name: str, settings: CoacdSettings) -> SimObject:
         parts, how = _mesh_parts(source, np.ones(3), settings)
         urdf_scale = 1.0
     else:
-        raise ObjectError(f"unsupported object file {source.name}; use .urdf, .obj, .stl, .ply or .off")
+        raise ObjectError(f"unsupported object file {source.name}; use .urdf, .obj, .stl, .ply, .off, .glb or .gltf")
     T = np.eye(4)
     T[:3, :3] = _rpy_to_matrix(rpy)
     parts = [p.transformed(T) for p in parts]
