@@ -189,6 +189,33 @@ def test_a_gltf_scan_is_read_with_its_y_up_turned_to_z_up(tmp_path):
     assert obj.extents == pytest.approx([0.06, 0.06, 0.15], abs=1e-3)
 
 
+def test_a_folder_or_a_glob_pattern_names_every_object_file_in_it(tmp_path):
+    scans = tmp_path / "scans"
+    for sub, suffix in (("mug", ".obj"), ("can", ".ply"), ("bottle", ".glb")):
+        (scans / sub).mkdir(parents=True)
+        trimesh.creation.cylinder(radius=0.03, height=0.1, sections=16).export(scans / sub / f"model{suffix}")
+    (scans / "can" / "texture.png").write_bytes(b"not a mesh")
+    trimesh.creation.box(extents=(0.03, 0.04, 0.05)).export(scans / "box.stl")
+    (scans / "notes.txt").write_text("not a mesh")
+    # a folder: its own object files, not its subfolders'
+    assert resolve_objects(str(scans)) == [str(scans / "box.stl")]
+    # a pattern, sorted, beside other names; ** reaches into subfolders
+    assert resolve_objects(f"{scans}/*/model.*,mug") == [
+        str(scans / s / m) for s, m in (("bottle", "model.glb"), ("can", "model.ply"), ("mug", "model.obj"))
+    ] + ["mug"]
+    assert len(resolve_objects(f"{scans}/**/*.*")) == 4
+    # a folder of URDFs stands for its URDFs, not for the meshes they name
+    urdfs = tmp_path / "urdfs"
+    urdfs.mkdir()
+    (urdfs / "can.urdf").write_text("<robot/>")
+    trimesh.creation.cylinder(radius=0.03, height=0.1).export(urdfs / "can.stl")
+    assert resolve_objects(str(urdfs)) == [str(urdfs / "can.urdf")]
+    with pytest.raises(ObjectError, match="holds no object file"):
+        resolve_objects(f"{scans}/*.xyz")
+    with pytest.raises(ObjectError, match="holds no object file"):
+        resolve_objects(str(scans / "can" / "empty_dir_that_is") + "*")
+
+
 def test_concave_mesh_goes_through_coacd_once_and_is_cached(tmp_path, monkeypatch):
     monkeypatch.setenv("SHAPEGRASP_CACHE", str(tmp_path / "cache"))
     a = trimesh.creation.box(extents=(0.06, 0.02, 0.02))

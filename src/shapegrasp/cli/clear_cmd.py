@@ -12,7 +12,11 @@ from shapegrasp.cli.sim_cmd import SENSORS
 def register(sub: argparse._SubParsersAction) -> None:
     c = sub.add_parser("clear", help="clear cluttered tables object by object in simulation (completion rate, picks per object)")
     c.add_argument("--gripper", default="franka", help="gripper name or description file (default franka)")
-    c.add_argument("--objects", default="household-val", help="split or comma-separated names/paths to draw from (default household-val)")
+    c.add_argument(
+        "--objects",
+        default="household-val",
+        help="split or comma-separated names, paths, folders or glob patterns to draw from (default household-val)",
+    )
     c.add_argument("--clutter", type=int, default=5, metavar="N", help="objects per scene, 2..6 (default 5)")
     c.add_argument("--scenes", type=int, default=20, help="scenes to clear (default 20)")
     c.add_argument("--method", default="as-icp", help="planner method (default as-icp)")

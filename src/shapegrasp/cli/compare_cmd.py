@@ -21,7 +21,11 @@ def _method_file(text: str) -> tuple[str, str]:
 def register(sub: argparse._SubParsersAction) -> None:
     c = sub.add_parser("compare", help="compare planners on identical simulated views (thesis Table 5.1, Figures 5.5, 5.6, 5.9)")
     c.add_argument("--gripper", default="franka", help="gripper name or description file (default franka)")
-    c.add_argument("--objects", default="test", help="split (train, val, test) or comma-separated names/paths (default test)")
+    c.add_argument(
+        "--objects",
+        default="test",
+        help="split (train, val, test, household-val, ...) or comma-separated names, paths, folders or glob patterns (default test)",
+    )
     c.add_argument(
         "--methods",
         default="random,antipodal,sgd-icp,as-icp,hybrid",

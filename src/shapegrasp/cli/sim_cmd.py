@@ -84,7 +84,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     v = sub.add_parser("eval", help="top-1 grasp evaluation in simulation (thesis Table 5.1)")
     v.add_argument("--gripper", default="franka", help="gripper name or description file (default franka)")
-    v.add_argument("--objects", default="test", help="split (train, val, test) or comma-separated names/paths (default test)")
+    v.add_argument(
+        "--objects",
+        default="test",
+        help="split (train, val, test, household-val, ...) or comma-separated names, paths, folders or glob patterns (default test)",
+    )
     v.add_argument("--method", default="as-icp", help="planner method; sim-topdown is the harness's own heuristic (default as-icp)")
     v.add_argument("--planner-config", help="YAML file of planner options (as for `shapegrasp plan --config`)")
     v.add_argument("--view", choices=("full", "partial"), default="partial", help="cloud given to the planner (default partial)")

@@ -288,8 +288,9 @@ def resolve_objects(spec: str | Iterable[str]) -> list[str]:
     """Object names from a split name or a comma-separated list of names and paths.
 
     ``"test"``, ``"val"``, ``"train"``, ``"household-val"`` (…), ``"all"``, or e.g.
-    ``"mug,duck,random_urdfs/123,household/bowl_03,./my.obj"``.
-    Unknown names raise :class:`ObjectError`; the order is kept and duplicates are dropped.
+    ``"mug,duck,random_urdfs/123,household/bowl_03,./my.obj"``; a folder stands for the object
+    files in it and a glob pattern for those it matches (``"scans/*/model.obj"``,
+    :func:`_object_files`). Unknown names raise :class:`ObjectError`; the order is kept and duplicates are dropped.
     """
     items = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec)]
     items = [s for s in items if s]
@@ -310,6 +311,12 @@ def resolve_objects(spec: str | Iterable[str]) -> list[str]:
             elif c.startswith(household.HOUSEHOLD_PREFIX):
                 if household.parse_household_name(c) is None:
                     household.build_household(c)  # raises the one-line error naming the valid form
+            elif c not in NAMED_OBJECTS and (Path(c).expanduser().is_dir() or any(ch in c for ch in "*?[")):
+                names = _object_files(c)
+                for n in names:
+                    if n not in out:
+                        out.append(n)
+                continue
             elif c not in NAMED_OBJECTS:
                 p = Path(c).expanduser()
                 if p.suffix.lower() not in (".urdf",) + MESH_SUFFIXES:
@@ -324,6 +331,27 @@ def resolve_objects(spec: str | Iterable[str]) -> list[str]:
             if n not in out:
                 out.append(n)
     return out
+
+
+def _object_files(spec: str) -> list[str]:
+    """The object files a folder or a glob pattern names, sorted: a folder's own ``.urdf`` files
+    when it has any (their meshes usually lie beside them), else its mesh files (not its
+    subfolders'); a pattern's matches (``**`` reaches into subfolders) with an object suffix."""
+    suffixes = (".urdf",) + MESH_SUFFIXES
+    p = Path(spec).expanduser()
+    if p.is_dir():
+        files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in suffixes)
+        urdfs = [f for f in files if f.suffix.lower() == ".urdf"]
+        files = urdfs or files
+        what = f"folder {spec}"
+    else:
+        import glob
+
+        files = sorted(Path(f) for f in glob.glob(str(p), recursive=True) if Path(f).is_file() and Path(f).suffix.lower() in suffixes)
+        what = f"pattern {spec!r}"
+    if not files:
+        raise ObjectError(f"{what} holds no object file (.urdf, {', '.join(MESH_SUFFIXES)})")
+    return [str(f) for f in files]
 
 
 # ---------------------------------------------------------------------------------------------
