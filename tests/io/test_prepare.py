@@ -9,7 +9,7 @@ import torch
 from shapegrasp.errors import CloudError, ConfigError
 from shapegrasp.geometry import transforms as tf
 from shapegrasp.geometry.cloud import voxel_downsample
-from shapegrasp.geometry.table import MIN_TABLE_HEIGHT
+from shapegrasp.geometry.table import MIN_TABLE_HEIGHT, NOISE_FREE_CUT
 from shapegrasp.io.prepare import TABLE_MARGIN, fast_voxel_downsample, narrowest_width, prepare
 
 BOX_CENTRE = np.array([0.05, 0.02, 0.05])  # the box of conftest.table_scene
@@ -266,6 +266,27 @@ def test_a_card_thinner_than_half_a_voxel_keeps_its_top_face(with_table):
     R_in = prepare(noisy, table="z0").object_points
     R_in = R_in - R_in.mean(axis=0)
     assert len(R_in) >= 100 and (np.abs(R_in[:, 0]) < 0.045).all() and (np.abs(R_in[:, 1]) < 0.025).all()
+
+
+@pytest.mark.parametrize("with_table", [False, True])
+def test_a_noise_free_2mm_card_is_found_where_the_2mm_cut_leaves_nothing(with_table):
+    """A cloud sampled from a mesh: the table shows no noise and the card's top face stands at
+    the 2 mm cut exactly; the last look cuts lower and finds the card (not the table), and a
+    2.4 mm card keeps the 2 mm cut's points (the last look is not taken)."""
+    rng = np.random.default_rng(0)
+    for thickness in (0.002, 0.0024):
+        pts = _card_surface(rng, thickness)
+        if with_table:
+            table = np.c_[rng.uniform(-0.2, 0.2, (40000, 2)), np.zeros(40000)]
+            pts = np.r_[pts, table[~((np.abs(table[:, 0]) < 0.04) & (np.abs(table[:, 1]) < 0.02))]]
+        R = prepare(pts, table="z0").object_points
+        assert len(R) >= 100
+        assert np.median(R[:, 2]) == pytest.approx(thickness)
+        assert (R[:, 2] > (NOISE_FREE_CUT if thickness == 0.002 else MIN_TABLE_HEIGHT)).all()
+        R_in = R - R.mean(axis=0)
+        assert (np.abs(R_in[:, 0]) < 0.045).all() and (np.abs(R_in[:, 1]) < 0.025).all()
+    with pytest.raises(CloudError, match="above the table; is the object cropped out"):
+        prepare(_card_surface(rng, 0.0004), table="z0")  # thinner than the last look's cut
 
 
 def test_table_noise_alone_is_not_an_object():

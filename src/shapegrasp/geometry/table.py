@@ -25,12 +25,14 @@ __all__ = [
     "orient_plane",
     "plane_basis",
     "adaptive_cut",
+    "NOISE_FREE_CUT",
     "split_table",
     "largest_cluster_near",
 ]
 
 TABLE_HEIGHT = 0.005  # metres: points at most this far above the table top are table (thesis §3.3.4)
 MIN_TABLE_HEIGHT = 0.002  # metres: the lowest object/table cut the adaptive rule uses (thin objects)
+NOISE_FREE_CUT = 0.0005  # metres: the lowest cut of the second look for thin objects, for a cloud whose table shows no noise
 
 
 def _rng(seed: int | np.random.Generator | None) -> np.random.Generator:
@@ -198,10 +200,11 @@ class TableSplit:
         return points @ self.normal - self.d
 
 
-def adaptive_cut(heights: np.ndarray, on_plane: bool = False) -> float:
+def adaptive_cut(heights: np.ndarray, on_plane: bool = False, floor: float = MIN_TABLE_HEIGHT) -> float:
     """The object/table cut for points at signed ``heights (N,)`` above a table plane, metres:
-    four robust standard deviations of the table's noise, between :data:`MIN_TABLE_HEIGHT` and
-    :data:`TABLE_HEIGHT` (:func:`split_table`; the latter without 20 points to measure it on).
+    four robust standard deviations of the table's noise, between ``floor`` (default
+    :data:`MIN_TABLE_HEIGHT`) and :data:`TABLE_HEIGHT` (:func:`split_table`; the latter without
+    20 points to measure it on).
 
     Below the plane there is only table noise (objects are above it): its spread, from the median
     of the half-normal ``|h|`` of those points, is the table's noise whatever stands on it. With
@@ -210,7 +213,7 @@ def adaptive_cut(heights: np.ndarray, on_plane: bool = False) -> float:
     h = np.asarray(heights, dtype=np.float64)
     below = -h[((h <= 0) if on_plane else (h < 0)) & (h >= -TABLE_HEIGHT)]
     sigma = 1.4826 * float(np.median(below)) if len(below) >= 20 else TABLE_HEIGHT
-    return float(np.clip(4.0 * sigma, MIN_TABLE_HEIGHT, TABLE_HEIGHT))
+    return float(np.clip(4.0 * sigma, floor, TABLE_HEIGHT))
 
 
 def split_table(

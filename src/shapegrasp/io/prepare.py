@@ -27,7 +27,7 @@ from shapegrasp.geometry.segment import (
     remove_statistical_outliers,
     segment_objects,
 )
-from shapegrasp.geometry.table import MIN_TABLE_HEIGHT, adaptive_cut, largest_cluster_near, plane_basis, split_table
+from shapegrasp.geometry.table import MIN_TABLE_HEIGHT, NOISE_FREE_CUT, adaptive_cut, largest_cluster_near, plane_basis, split_table
 from shapegrasp.io.clouds import validate_cloud
 
 __all__ = [
@@ -318,9 +318,20 @@ def _thin_layers(local: np.ndarray, voxel: float):
     its top face with its bottom face at z = 0, below the object/table cut, and nothing stands
     above the table. The points' own heights tell the top face from the table's noise
     (:func:`~shapegrasp.geometry.table.adaptive_cut`, from the raw points rather than the
-    voxels), so those above the cut keep their height."""
+    voxels), so those above the cut keep their height. Where the table shows no noise (a cloud
+    sampled from a mesh) and the 2 mm cut leaves nothing — a 2 mm slab's top face stands at
+    2 mm exactly — a last look cuts as low as :data:`~shapegrasp.geometry.table.NOISE_FREE_CUT`."""
     h = local[:, 2] - 0.5 * voxel
     cut = adaptive_cut(h, on_plane=True)
+    low = adaptive_cut(h, on_plane=True, floor=NOISE_FREE_CUT)
+    found = _layers_above(local, h, voxel, cut)
+    if found is None and low < cut:
+        found = _layers_above(local, h, voxel, low)
+    return found
+
+
+def _layers_above(local: np.ndarray, h: np.ndarray, voxel: float, cut: float):
+    """:func:`_thin_layers` with the points above ``cut`` in cells of their own."""
     high = h > cut
     if high.all() or not high.any():
         return None
