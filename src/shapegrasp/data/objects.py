@@ -302,6 +302,8 @@ def resolve_objects(spec: str | Iterable[str]) -> list[str]:
             names = list_objects(s)
         elif s == "all":
             names = list_objects(None)
+        elif s not in NAMED_OBJECTS and (Path(s).expanduser().is_dir() or any(ch in s for ch in "*?[")):
+            names = _object_files(s)
         else:
             c = _canonical(s)
             i = _random_index(c)
@@ -311,18 +313,12 @@ def resolve_objects(spec: str | Iterable[str]) -> list[str]:
             elif c.startswith(household.HOUSEHOLD_PREFIX):
                 if household.parse_household_name(c) is None:
                     household.build_household(c)  # raises the one-line error naming the valid form
-            elif c not in NAMED_OBJECTS and (Path(c).expanduser().is_dir() or any(ch in c for ch in "*?[")):
-                names = _object_files(c)
-                for n in names:
-                    if n not in out:
-                        out.append(n)
-                continue
             elif c not in NAMED_OBJECTS:
                 p = Path(c).expanduser()
                 if p.suffix.lower() not in (".urdf",) + MESH_SUFFIXES:
                     raise ObjectError(
                         f"unknown object {s!r}; use a split ({', '.join(ALL_SPLITS)}), random_urdfs/NNN, household/<category>_NN, "
-                        f"one of {', '.join(sorted(NAMED_OBJECTS))}, or a .urdf/.obj/.stl/.ply/.off/.glb/.gltf path"
+                        f"one of {', '.join(sorted(NAMED_OBJECTS))}, a .urdf/.obj/.stl/.ply/.off/.glb/.gltf path, a folder of them or a glob pattern"
                     )
                 if not p.is_file():
                     raise ObjectError(f"object file not found: {p}")
