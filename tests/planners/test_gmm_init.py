@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ import trimesh
 
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.geometry.sampling import heuristic_means
+from shapegrasp.grippers import load_gripper
 from shapegrasp.io.prepare import prepare
 from shapegrasp.planners import plan
 from shapegrasp.planners.problem import build_problem
@@ -84,3 +86,45 @@ def test_init_flag_is_refused_for_methods_without_initial_poses(tmp_path, method
     pts, _ = box_scene()
     write_cloud(tmp_path / "box.ply", pts)
     assert main(["plan", "--cloud", str(tmp_path / "box.ply"), "--method", method, "--init", "gmm", "--out", str(tmp_path / "g.json")]) == 2
+
+
+def test_the_gripper_decides_as_icps_particles_per_preshape_unless_the_config_does():
+    """AS-ICP's default leaves init.per_preshape to the gripper description (`particles`): the KG3's
+    3 preshapes start 50 each and the Barrett's 2 start 75 (the anchored ones in proportion), the
+    Franka keeps Table 4.1's 30; the hybrid and SGD-ICP keep theirs, and a config's own count wins."""
+    from shapegrasp.planners.config import config_from_dict
+    from shapegrasp.planners.problem import effective_init
+
+    def counts(gripper, method, data=None):
+        i = effective_init(config_from_dict(method, data or {}), load_gripper(gripper))
+        return i.per_preshape, i.top_down, i.surface
+
+    assert counts("franka", "as-icp") == (30, 6, 10)
+    assert counts("kg3", "as-icp") == (50, 6, 16)
+    assert counts("barrett", "as-icp") == (75, 6, 25)
+    assert counts("kg3", "hybrid") == counts("barrett", "hybrid") == (30, 6, 10)
+    assert counts("kg3", "sgd-icp") == (16, 4, 6)
+    assert counts("kg3", "as-icp", {"init": {"per_preshape": 12, "top_down": 4}}) == (12, 4, 0)
+    pin = prepare(_long_box(0.0), table="z0")
+    r = plan(pin, gripper="kg3", method="as-icp", config={"svgd_iterations": 2, "sgd_iterations": 2}, seed=0)
+    assert r.stats["per_preshape"] == 50 and r.stats["particles"] == 150
+
+
+def test_a_gripper_whose_particles_are_malformed_or_name_no_planner_gets_a_one_line_error(tmp_path):
+    from types import SimpleNamespace
+
+    import shapegrasp.grippers as grippers_pkg
+    from shapegrasp.errors import ConfigError, GripperError
+    from shapegrasp.grippers.description import load_description
+    from shapegrasp.planners.config import config_from_dict
+    from shapegrasp.planners.problem import effective_init
+
+    text = (Path(grippers_pkg.__file__).parent / "assets" / "kg3.yaml").read_text()
+    assert "particles: {as-icp: 50}" in text
+    bad = tmp_path / "kg3_bad.yaml"
+    bad.write_text(text.replace("particles: {as-icp: 50}", "particles: {as-icp: -3}"))
+    with pytest.raises(GripperError, match="particles must map planner methods"):
+        load_description(bad)
+    typo = SimpleNamespace(name="kg3_typo", description=SimpleNamespace(particles={"as_icp": 50}))
+    with pytest.raises(ConfigError, match=r"unknown planner method\(s\) \['as_icp'\]"):
+        effective_init(config_from_dict("as-icp", {}), typo)

@@ -121,6 +121,9 @@ class GripperDescription:
     ranking: dict[str, float] = field(
         default_factory=dict
     )  # the planners' ranking weights fitted for this hand (w_* of RankingConfig); none: the reference weights
+    particles: dict[str, int] = field(
+        default_factory=dict
+    )  # initial poses per preshape for a planner method whose config leaves init.per_preshape to the gripper (as-icp: 50)
     mjcf_angle: str | None = None  # "radian" | "degree": overrides the MJCF's <compiler angle> (MuJoCo's default is degree)
     mjcf_repeated_assets: str | None = None  # "first": an asset name the MJCF defines twice keeps its first definition
     source: str | None = field(default=None, compare=False)  # file the description came from
@@ -160,6 +163,7 @@ class GripperDescription:
         """Hash of the description and the bytes of every file it refers to."""
         d = self.to_dict()
         d.pop("ranking", None)  # ranking weights change no derived data
+        d.pop("particles", None)  # nor do the planners' particle counts
         h = hashlib.sha256(json.dumps(d, sort_keys=True).encode())
         model_path = resolve_model_path(self.model, self.source)
         for p in sorted(_referenced_files(model_path)):
@@ -313,6 +317,11 @@ def description_from_dict(d: dict[str, Any], source: str | None = None) -> Gripp
             if not isinstance(rk, dict) or not all(str(k).startswith("w_") for k in rk):
                 raise GripperError(f"gripper {name!r}: ranking must map weight names (w_rms, w_top_down, ...) to numbers")
             kwargs["ranking"] = {str(k): float(v) for k, v in rk.items()}  # names are checked by the planners
+        if "particles" in d:
+            pt = d["particles"]
+            if not isinstance(pt, dict) or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in pt.values()):
+                raise GripperError(f"gripper {name!r}: particles must map planner methods (as-icp, ...) to positive integers")
+            kwargs["particles"] = {str(k): int(v) for k, v in pt.items()}
         return GripperDescription(
             name=name,
             model=str(d["model"]),

@@ -39,12 +39,17 @@ __all__ = [
 ]
 
 
+DEFAULT_PER_PRESHAPE = 30  # AS-ICP's initial poses per preshape when neither its config nor the gripper says (Table 4.1)
+
+
 @dataclass(frozen=True)
 class InitConfig:
     """Initial particles (thesis §4.4.1, Figure 4.3)."""
 
     method: str = "fibonacci"  # "fibonacci" (quarter sphere + top-down) or "gmm" (Gaussian mixture)
-    per_preshape: int = 30  # initial poses per preshape; Table 4.1: (100 - 6) / 4 + 6 ≈ 30
+    per_preshape: int | None = (
+        30  # initial poses per preshape; Table 4.1: (100 - 6) / 4 + 6 ≈ 30 (None: the gripper's, problem.effective_init)
+    )
     top_down: int = 6  # of which straight top-down poses (Table 4.1)
     surface: int = 0  # of which anchored on the object's walls, rims and handles (sampling.surface_init)
     clearance: float = 0.04  # TCP starts this far outside the object's bounding sphere, m
@@ -227,7 +232,8 @@ class ASICPConfig:
     occluded_weight: float = 1.0  # single views: weight of matching pairs that lie behind the visible surface (1: the thesis)
     occlusion_along: str = "ray"  # the occlusion shadow continues each seen point along its camera "ray" or into the surface ("normal")
     ranking: RankingConfig = field(default_factory=RankingConfig)
-    init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=30, top_down=6, surface=10))
+    # per_preshape None: the gripper description's `particles` for the method, else 30 (Table 4.1)
+    init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=None, top_down=6, surface=10))
     warm: WarmConfig = field(default_factory=WarmConfig)
 
     @property
@@ -527,7 +533,8 @@ def _validate(cfg: Any) -> None:
     init = cfg.init
     if init.method not in ("fibonacci", "gmm"):
         raise ConfigError(f"init.method must be 'fibonacci' or 'gmm', got {init.method!r}")
-    if init.per_preshape < 1 or init.top_down < 0 or init.surface < 0 or init.top_down + init.surface > init.per_preshape:
+    per = DEFAULT_PER_PRESHAPE if init.per_preshape is None else init.per_preshape
+    if per < 1 or init.top_down < 0 or init.surface < 0 or init.top_down + init.surface > per:
         raise ConfigError("init.per_preshape must be >= 1 and init.top_down + init.surface between 0 and per_preshape")
     for m in init.gmm_means:
         if len(m) != 7:

@@ -7,6 +7,7 @@ start from the same ``n`` poses (thesis Table 4.1: "number of initializations pe
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -14,6 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from shapegrasp.errors import ConfigError
 from shapegrasp.geometry import quaternion as Q
 from shapegrasp.geometry import sampling
 from shapegrasp.grippers.gripper import Gripper
@@ -419,7 +421,7 @@ def problem_for(
     return build_problem(
         planning_input,
         gripper,
-        cfg.init,
+        effective_init(cfg, gripper),
         cfg.collision_points,
         device,
         seed,
@@ -434,6 +436,31 @@ def problem_for(
         field_margin=field_margin,
         particles=particles,
     )
+
+
+def effective_init(cfg, gripper: Gripper) -> InitConfig:
+    """``cfg.init`` with its ``per_preshape`` decided: a config that leaves it None (AS-ICP's and
+    the hybrid's default) takes the gripper description's ``particles`` for the planner method,
+    else :data:`~shapegrasp.planners.config.DEFAULT_PER_PRESHAPE` (30); the surface-anchored poses
+    scale with it (10 of 30), the top-down ones stay. The KG3 (3 preshapes) and the Barrett (2)
+    start 50 and 75 per preshape for AS-ICP, where 30 gave them 90 and 60 particles against the
+    Franka's 300 (docs/PLANNERS.md)."""
+    from shapegrasp.planners.config import DEFAULT_PER_PRESHAPE
+    from shapegrasp.planners.registry import REGISTRY
+
+    counts = gripper.description.particles
+    unknown = sorted(set(counts) - set(REGISTRY.names()))
+    if unknown:
+        raise ConfigError(
+            f"gripper {gripper.name!r}: particles names unknown planner method(s) {unknown}; known: {', '.join(REGISTRY.names())}"
+        )
+    init = cfg.init
+    if init.per_preshape is not None:
+        return init
+    method = next((n for n in REGISTRY.names() if REGISTRY.get(n).config_class is type(cfg)), None)
+    per = int(counts.get(method, DEFAULT_PER_PRESHAPE))
+    surface = min(init.surface * per // DEFAULT_PER_PRESHAPE, max(per - init.top_down, 0))
+    return dataclasses.replace(init, per_preshape=per, surface=surface)
 
 
 GIVEN_FIELD_MARGIN = 0.02  # m: the closest-point grid of a problem whose particles are given (they start at the surface)

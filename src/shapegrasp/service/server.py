@@ -351,7 +351,10 @@ class GraspServer:
         init = getattr(cfg, "init", None)
         particles = 0
         if init is not None:
-            particles = init.per_preshape * (1 if method in ("hybrid", "energy") else len(gripper.preshapes))
+            from shapegrasp.planners.problem import effective_init
+
+            per = effective_init(cfg, gripper).per_preshape
+            particles = per * (1 if method in ("hybrid", "energy") else len(gripper.preshapes))
         if hasattr(cfg, "surface_points"):  # antipodal: seeds x rotations, both closing directions
             particles = cfg.surface_points * cfg.approach_rotations * 2
         if hasattr(cfg, "samples"):

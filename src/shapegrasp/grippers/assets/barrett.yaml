@@ -25,6 +25,10 @@ couplings:
 ranking: {w_rms: -0.344, w_top_down: 0.975, w_com: -0.163, w_points: 0.367, w_shadow: 0.324, w_alignment: 0.023,
           w_touch: 2.133, w_seen_both: -0.083, w_lever: 0.119, w_engagement: -0.024, w_margin: 0.712, w_sweep: 0.349,
           w_offset: -2.688}
+# AS-ICP's initial poses per preshape (30 for a hand without this): with 3 preshapes (KG3) or 2
+# (Barrett), 30 each gave 90 or 60 particles against the Franka's 300; more grasped better on
+# household-val (docs/PLANNERS.md, "Initialisation").
+particles: {as-icp: 75}
 actuation:
   joints: [spread_1, prox_1, prox_2, prox_3]
   closed: {prox_1: 2.44, prox_2: 2.44, prox_3: 2.44}   # spread holds its preshape value

@@ -22,6 +22,10 @@ friction: 1.0
 ranking: {w_rms: -0.604, w_top_down: 5.752, w_com: -0.168, w_points: 0.243, w_shadow: -0.057, w_alignment: 2.421,
           w_touch: 1.700, w_seen_both: -0.567, w_lever: -0.150, w_engagement: 0.227, w_margin: 0.666, w_sweep: -0.401,
           w_offset: -1.173}
+# AS-ICP's initial poses per preshape (30 for a hand without this): with 3 preshapes (KG3) or 2
+# (Barrett), 30 each gave 90 or 60 particles against the Franka's 300; more grasped better on
+# household-val (docs/PLANNERS.md, "Initialisation").
+particles: {as-icp: 50}
 actuation:
   joints: [finger_1, finger_2, finger_3]
   closed: {finger_1: 1.35, finger_2: 1.35, finger_3: 1.35}
