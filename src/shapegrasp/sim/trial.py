@@ -359,9 +359,8 @@ def run_trial(
             ang = math.degrees(quat.geodesic_angle(hand[3:], target[3:]))
             note_contact()
             if lag > cfg.approach_lag or ang > cfg.approach_lag_angle:
-                state["object_hit"] = (
-                    True  # blocked: by the object, or by the table (then the contact is the object's only if it touched it)
-                )
+                # blocked: by the object, or by the table (then the contact is the object's only if it touched it)
+                state["object_hit"] = True
                 raise _Abort("collision on approach", f"hand blocked {lag * 1000:.1f} mm / {ang:.1f} deg behind its command")
             hit, depth = scene.touching("hand", "table")
             if hit and depth > cfg.approach_table_penetration:
