@@ -38,7 +38,7 @@ from shapegrasp.grippers.description import GripperDescription, load_description
 from shapegrasp.grippers.model import PREFIX, GeomPart, SelfContact, geom_hulls, hand_model, joint_qpos, preshape_parts, self_contacts
 from shapegrasp.grippers.sdf import compose_preshape_sdf, hull_planes, part_sdf_grid, segment_hits_hull
 
-__all__ = ["Preshape", "Gripper", "GripperTensors", "load_gripper"]
+__all__ = ["Preshape", "Gripper", "GripperTensors", "FingerSweep", "finger_sweep", "load_gripper"]
 
 SWEEP_FRACTIONS = (0.25, 0.5, 0.75, 1.0)  # of the way from a preshape to closed, where the closing hand is posed
 # Distances are exact (up to trilinear interpolation) within this band around each part; farther
@@ -160,13 +160,8 @@ class Gripper:
         if index not in cache:
             if not 0 <= index < len(self.preshapes):
                 raise GripperError(f"{self.name} has no preshape {index} (it has {len(self.preshapes)})")
-            model = self.__dict__.get("_kin_model")
-            if model is None:
-                model = self.__dict__["_kin_model"] = hand_model(self.description)
-                self.__dict__["_kin_hulls"] = geom_hulls(model)
-            parts = preshape_parts(
-                model, joint_qpos(model, self.description, dict(self.preshapes[index].joints)), self.__dict__["_kin_hulls"]
-            )
+            model, hulls = self.kinematics()
+            parts = preshape_parts(model, joint_qpos(model, self.description, dict(self.preshapes[index].joints)), hulls)
             meshes = []
             for pt in parts:
                 m = pt.hull.copy()
@@ -174,6 +169,25 @@ class Gripper:
                 meshes.append(m)
             cache[index] = trimesh.util.concatenate(meshes)
         return cache[index]
+
+    def kinematics(self):
+        """The hand's MuJoCo model (no actuators) and its parts' convex hulls, built once (for
+        posing the hand: pictures, the closing fingers)."""
+        model = self.__dict__.get("_kin_model")
+        if model is None:
+            model = self.__dict__["_kin_model"] = hand_model(self.description)
+            self.__dict__["_kin_hulls"] = geom_hulls(model)
+        return model, self.__dict__["_kin_hulls"]
+
+    def finger_sweeps(self, centre_y: list[float]) -> list["FingerSweep"]:
+        """Each preshape's :class:`FingerSweep` (cached); ``centre_y`` the middle of each
+        preshape's opening along y, gripper frame (which fingers are on which side)."""
+        key = tuple(round(float(c), 6) for c in centre_y)
+        cache = self.__dict__.setdefault("_finger_sweeps", {})
+        if key not in cache:
+            model, hulls = self.kinematics()
+            cache[key] = [finger_sweep(model, self.description, dict(p.joints), c, hulls) for p, c in zip(self.preshapes, key)]
+        return cache[key]
 
     def self_contact_pairs(self) -> set[tuple[str, str]]:
         """Body pairs (names without the ``hand/`` prefix) that overlap at some preshape."""
@@ -330,25 +344,100 @@ def _inner_surface(
     return mask
 
 
-def _closing_sweep(model, desc: GripperDescription, joints: dict[str, float], hulls=None) -> np.ndarray:
-    """Extreme points of the hand as it closes from ``joints``: the hull vertices of its parts at
-    each of :data:`SWEEP_FRACTIONS` of the way from the preshape to the closed targets (clipped to
-    the joint ranges; coupled joints follow, driven joints without a target hold)."""
+def _closing_parts(model, desc: GripperDescription, joints: dict[str, float], fraction: float, hulls=None) -> list[GeomPart]:
+    """The hand's parts posed ``fraction`` of the way from the preshape ``joints`` to the closed
+    targets (clipped to the joint ranges; coupled joints follow, driven joints without a target hold)."""
     import mujoco
 
     followers = {c.joint for c in desc.couplings}
+    q = {k: v for k, v in joints.items() if k not in followers}
+    for j, target in desc.actuation.closed.items():
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, PREFIX + j)
+        lo, hi = model.jnt_range[jid] if model.jnt_limited[jid] else (-np.inf, np.inf)
+        start = joints.get(j, float(model.qpos0[model.jnt_qposadr[jid]]))
+        q[j] = float(np.clip(start + fraction * (target - start), lo, hi))
+    return preshape_parts(model, joint_qpos(model, desc, q), hulls)
+
+
+def _closing_sweep(model, desc: GripperDescription, joints: dict[str, float], hulls=None) -> np.ndarray:
+    """Extreme points of the hand as it closes from ``joints``: the hull vertices of its parts at
+    each of :data:`SWEEP_FRACTIONS` of the way from the preshape to the closed targets."""
     out = []
     for f in SWEEP_FRACTIONS:
-        q = {k: v for k, v in joints.items() if k not in followers}
-        for j, target in desc.actuation.closed.items():
-            jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, PREFIX + j)
-            lo, hi = model.jnt_range[jid] if model.jnt_limited[jid] else (-np.inf, np.inf)
-            start = joints.get(j, float(model.qpos0[model.jnt_qposadr[jid]]))
-            q[j] = float(np.clip(start + f * (target - start), lo, hi))
-        parts = preshape_parts(model, joint_qpos(model, desc, q), hulls)
+        parts = _closing_parts(model, desc, joints, f, hulls)
         out.append(np.concatenate([tf.transform_points(pt.pose, np.asarray(pt.hull.vertices)) for pt in parts]))
     # the lowest point of a posed hand is a vertex of this hull, whatever the pose
     return np.asarray(trimesh.convex.convex_hull(np.concatenate(out)).vertices)
+
+
+CAPSULE_FRACTIONS = tuple(np.linspace(0.0, 1.0, 9)[1:])  # of the way to closed, where the closing fingers are posed as capsules
+CAPSULE_MOVE = 1e-3  # m: a part that moves farther than this between open and closed is a finger link
+
+
+@dataclass(frozen=True)
+class FingerSweep:
+    """The finger links of one preshape while the hand closes, each a capsule (a segment and a
+    radius) in the gripper frame, at each of :data:`CAPSULE_FRACTIONS` of the way to closed.
+
+    ``a``, ``b`` ``(M, 3)`` segment ends, ``radius`` ``(M,)``, ``side`` ``(M,)``: +1 for a link of a
+    finger on the +y side of the middle of the opening, −1 on the −y side.
+    ``turning``: whether a closing joint is a hinge (fingers that curl); for fingers that slide,
+    the box between them is what they sweep, and the capsules add nothing."""
+
+    a: np.ndarray
+    b: np.ndarray
+    radius: np.ndarray
+    side: np.ndarray
+    turning: bool
+
+
+def _capsule(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """A capsule around a convex part's hull vertices: the segment along their principal axis and
+    the 90th percentile of their distances from it, its ends pulled in by that radius."""
+    c = vertices.mean(axis=0)
+    _, _, vt = np.linalg.svd(vertices - c, full_matrices=False)
+    u = vt[0]
+    s = (vertices - c) @ u
+    perp = np.linalg.norm((vertices - c) - np.outer(s, u), axis=1)
+    r = float(np.percentile(perp, 90.0))
+    lo, hi = float(s.min()), float(s.max())
+    pull = min(r, 0.5 * (hi - lo))
+    return c + (lo + pull) * u, c + (hi - pull) * u, r
+
+
+def finger_sweep(model, desc: GripperDescription, joints: dict[str, float], centre_y: float, hulls=None) -> FingerSweep:
+    """:class:`FingerSweep` of the preshape ``joints``: the parts that move while the hand closes,
+    fitted with capsules at every fraction of the way to closed; a link's side is that of its
+    centre in the open preshape relative to ``centre_y`` (the middle of the opening, gripper frame)."""
+    import mujoco
+
+    hulls = hulls if hulls is not None else geom_hulls(model)
+    posed = lambda parts: [tf.transform_points(pt.pose, np.asarray(pt.hull.vertices)) for pt in parts]  # noqa: E731
+    open_v = posed(_closing_parts(model, desc, joints, 0.0, hulls))
+    closed_v = posed(_closing_parts(model, desc, joints, 1.0, hulls))
+    links = [i for i, (v0, v1) in enumerate(zip(open_v, closed_v)) if np.linalg.norm(v0 - v1, axis=1).max() > CAPSULE_MOVE]
+    sides = {i: 1.0 if open_v[i].mean(axis=0)[1] >= centre_y else -1.0 for i in links}
+    a, b, r, side = [], [], [], []
+    for f in CAPSULE_FRACTIONS:
+        verts = posed(_closing_parts(model, desc, joints, float(f), hulls))
+        for i in links:
+            ai, bi, ri = _capsule(verts[i])
+            a.append(ai)
+            b.append(bi)
+            r.append(ri)
+            side.append(sides[i])
+    turning = False
+    for j in desc.actuation.closed:
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, PREFIX + j)
+        turning |= jid >= 0 and int(model.jnt_type[jid]) == int(mujoco.mjtJoint.mjJNT_HINGE)
+    z = np.zeros((0, 3))
+    return FingerSweep(
+        a=np.asarray(a, dtype=np.float64).reshape(-1, 3) if a else z,
+        b=np.asarray(b, dtype=np.float64).reshape(-1, 3) if b else z,
+        radius=np.asarray(r, dtype=np.float64),
+        side=np.asarray(side, dtype=np.float64),
+        turning=bool(turning and links),
+    )
 
 
 PROGRESS_DELAY = 2.0  # s: a build that takes longer shows a progress bar on stderr

@@ -106,8 +106,9 @@ class RankingConfig:
     features in :data:`RANKING_FEATURES`, ``score = Σ w_f · f``, and demotes, below every grasp
     that passes, those that will close on air: fewer than ``min_region_points`` observed points
     between the fingers, fewer than ``min_seen_sides`` finger sides whose first contact is an
-    observed point (the rest is occlusion shadow), a match worse than ``max_rms``, or fingers that
-    would reach ``max_sweep_depth`` into the table while closing. A weight left at None comes from
+    observed point (the rest is occlusion shadow), a match worse than ``max_rms``, fingers that
+    would reach ``max_sweep_depth`` into the table while closing, or, for fingers that curl, fewer
+    than ``min_closing_sides`` sides whose links meet material on their way closed. A weight left at None comes from
     the gripper description's ``ranking`` section (weights fitted for that hand from the harness's
     outcomes on household-train, ``scripts/fit_ranking.py``), else from
     :data:`REFERENCE_RANKING` (the Franka Hand's).
@@ -131,6 +132,7 @@ class RankingConfig:
     min_region_points: int = 4  # observed object points between the fingers, fewer: demoted
     min_seen_sides: int = 1  # finger sides whose first contact is an observed point, fewer: demoted
     max_sweep_depth: float = 0.003  # m: a hand whose fingers, closing, would reach deeper into the table is demoted
+    min_closing_sides: int = 2  # sides whose curling fingers meet material on their way closed, fewer: demoted (0: off)
     advance: float = 0.0  # m: push the best candidates in along their approach up to this far while free (0: off)
     advance_step: float = 0.003  # m per step of that push
     advance_table: float = 0.0005  # m: fingertips stop this far above the table
@@ -543,7 +545,7 @@ def _validate(cfg: Any) -> None:
     if rk is not None:
         if rk.method not in ("contacts", "loss"):
             raise ConfigError(f"ranking.method must be 'contacts' or 'loss', got {rk.method!r}")
-        _non_negative(rk, "max_rms", "min_region_points", "min_seen_sides")
+        _non_negative(rk, "max_rms", "min_region_points", "min_seen_sides", "min_closing_sides")
         _non_negative(rk, "advance", "advance_table", "advance_candidates", "max_sweep_depth", "roll_candidates", "roll_min_angle")
         if not rk.advance_step > 0:
             raise ConfigError(f"ranking.advance_step must be positive, got {rk.advance_step!r}")

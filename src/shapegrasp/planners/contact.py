@@ -8,6 +8,12 @@ a finger side (the +y and the −y fingers) first touches the extreme material a
 For a single depth view, the material is the observed cloud R plus the occlusion shadow (points
 assumed just behind the visible surface, :func:`shadow_points`): a side whose first contact is a
 shadow point closes on material nobody has seen, which is how a grasp "closes on air".
+
+Fingers that curl (hinge joints: the KG3, the Barrett Hand) do not sweep that box the way parallel
+pads do: each link turns about its joint, and a thin rim or a flat object deep between them can
+lie where only one finger's path crosses it. For those hands the closing fingers are also posed
+kinematically, their links as capsules (:func:`closing_capsules`), and ``closing_sides`` counts
+the sides whose fingers meet material on their way closed.
 """
 
 from __future__ import annotations
@@ -31,6 +37,8 @@ __all__ = [
     "GraspContacts",
     "grasp_contacts",
     "roll_to_surface",
+    "closing_capsules",
+    "ClosingCapsules",
     "SYMMETRY_TOLERANCE",
 ]
 
@@ -91,6 +99,96 @@ def hand_geometry(gripper, device: torch.device, dtype: torch.dtype = torch.floa
     return geo
 
 
+CLOSING_VOXEL = 0.0025  # m: cells of the grids that say which side's curling fingers reach a point
+
+
+@dataclass
+class ClosingCapsules:
+    """The finger links of every preshape on their way closed, as capsules in its TCP frame
+    (:class:`~shapegrasp.grippers.gripper.FingerSweep`), padded to ``M`` per preshape, and what
+    they reach: ``reach (P, 2, nx, ny, nz)`` cells of a grid from ``origin`` (:data:`CLOSING_VOXEL`)
+    within ``band`` of a link of the +y side's fingers (index 0) or the −y side's (1)."""
+
+    a: Tensor  # (P, M, 3) segment ends
+    b: Tensor  # (P, M, 3)
+    radius: Tensor  # (P, M), 0 for padding
+    side: Tensor  # (P, M): +1 / −1 (the side of the opening the link's finger is on), 0 for padding
+    turning: Tensor  # (P,) bool: fingers that curl (for the others the box is their sweep)
+    reach: Tensor  # (P, 2, nx, ny, nz) bool
+    origin: Tensor  # (3,) TCP frame, the first cell's corner
+    band: float  # m
+
+
+def _mark_capsule(grid: np.ndarray, lo: np.ndarray, a: np.ndarray, b: np.ndarray, reach: float) -> None:
+    """Set the cells of ``grid`` (from corner ``lo``, :data:`CLOSING_VOXEL`) whose centres lie
+    within ``reach`` of the segment ``a b``: only those of its bounding box are measured."""
+    shape = np.asarray(grid.shape)
+    i0 = np.clip(np.floor((np.minimum(a, b) - reach - lo) / CLOSING_VOXEL).astype(int), 0, shape)
+    i1 = np.clip(np.ceil((np.maximum(a, b) + reach - lo) / CLOSING_VOXEL).astype(int) + 1, 0, shape)
+    if np.any(i1 <= i0):
+        return
+    axes = [lo[k] + CLOSING_VOXEL * (np.arange(i0[k], i1[k]) + 0.5) for k in range(3)]
+    c = np.stack(np.meshgrid(*axes, indexing="ij"), -1)  # (nx, ny, nz, 3) cell centres
+    ab = b - a
+    t = np.clip(((c - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    d2 = (((c - a) - t[..., None] * ab) ** 2).sum(-1)
+    grid[i0[0] : i1[0], i0[1] : i1[1], i0[2] : i1[2]] |= d2 <= reach * reach
+
+
+def closing_capsules(gripper, device: torch.device, dtype: torch.dtype = torch.float32, band: float = 0.004) -> ClosingCapsules | None:
+    """:class:`ClosingCapsules` of a hand whose fingers curl (None when no preshape's do);
+    ``band``: how close to a link a point counts as reached (the contact band of
+    :func:`grasp_contacts`)."""
+    cache = gripper.__dict__.setdefault("_closing_capsules", {})
+    key = (str(device), str(dtype), band)
+    if key in cache:
+        return cache[key]
+    hand = hand_geometry(gripper, device, torch.float64)
+    centre_y = [float(p.tcp[1] + c) for p, c in zip(gripper.preshapes, hand.centre[:, 1].tolist())]
+    sweeps = gripper.finger_sweeps(centre_y)
+    out = None
+    if any(s.turning for s in sweeps):
+        M = max(len(s.radius) for s in sweeps)
+        P = len(sweeps)
+        a = np.zeros((P, M, 3))
+        b = np.zeros((P, M, 3))
+        r = np.zeros((P, M))
+        side = np.zeros((P, M))
+        for i, (s, p) in enumerate(zip(sweeps, gripper.preshapes)):
+            m = len(s.radius) if s.turning else 0
+            a[i, :m], b[i, :m] = s.a[:m] - p.tcp, s.b[:m] - p.tcp
+            r[i, :m], side[i, :m] = s.radius[:m], s.side[:m]
+        # the grid covers every preshape's box between the fingers (what grasp_contacts reads)
+        lo = np.stack([hand.x_lo.numpy(), hand.y_minus.numpy(), hand.z_palm.numpy()], -1).min(0) - CLOSING_VOXEL
+        hi = np.stack([hand.x_hi.numpy(), hand.y_plus.numpy(), hand.z_tip.numpy()], -1).max(0) + CLOSING_VOXEL
+        shape = np.ceil((hi - lo) / CLOSING_VOXEL).astype(int)
+        reach = np.zeros((P, 2, *shape), dtype=bool)
+        for i in range(P):
+            for m in np.nonzero(r[i] > 0)[0]:
+                _mark_capsule(reach[i, 0 if side[i, m] > 0 else 1], lo, a[i, m], b[i, m], r[i, m] + band)
+        t = lambda x: torch.as_tensor(x, dtype=dtype, device=device)  # noqa: E731
+        turning = torch.as_tensor([s.turning for s in sweeps], device=device)
+        out = ClosingCapsules(t(a), t(b), t(r), t(side), turning, torch.as_tensor(reach, device=device), t(lo), band)
+    cache[key] = out
+    return out
+
+
+def _closing_sides(caps: ClosingCapsules, pre: Tensor, pts: Tensor, reg: Tensor) -> Tensor:
+    """``(c,)`` how many sides (0, 1, 2) have a finger link that reaches one of the points ``pts
+    (c, W, 3)`` (where ``reg``) on the way closed (a lookup in :attr:`ClosingCapsules.reach`)."""
+    P, _, nx, ny, nz = caps.reach.shape
+    cell = ((pts - caps.origin) / CLOSING_VOXEL).floor().long()
+    inside = reg & (cell >= 0).all(-1) & (cell[..., 0] < nx) & (cell[..., 1] < ny) & (cell[..., 2] < nz)
+    cell = cell.clamp_min(0)
+    cell = torch.minimum(cell, torch.tensor([nx - 1, ny - 1, nz - 1], device=cell.device))
+    cells = nx * ny * nz
+    flat = (cell[..., 0] * ny + cell[..., 1]) * nz + cell[..., 2] + (2 * cells) * pre[:, None]  # (c, W), the +y side's grid
+    reach = caps.reach.view(-1)
+    plus = reach[flat] & inside
+    minus = reach[flat + cells] & inside
+    return plus.any(1).to(pts.dtype) + minus.any(1).to(pts.dtype)
+
+
 @dataclass
 class GraspContacts:
     """What each grasp closes on, ``(J,)`` each."""
@@ -107,6 +205,8 @@ class GraspContacts:
     top_down: Tensor  # cos of the angle between the approach axis and straight down
     sweep_low: Tensor  # m: lowest point of the closing hand (its sweep) above the table; +inf without a table
     offset: Tensor  # m: how far the middle of the material's extent along the closing axis lies from the middle of the opening (0: none)
+    # 0, 1 or 2: sides whose curling fingers meet material on their way closed (None: touch_sides, parallel fingers)
+    closing_sides: Tensor | None = None
 
     def as_dicts(self, order: Tensor) -> list[dict[str, float]]:
         cols = {
@@ -122,13 +222,21 @@ class GraspContacts:
             "top_down": self.top_down,
             "sweep_low": self.sweep_low,
             "offset": self.offset,
+            "closing_sides": self.touch_sides if self.closing_sides is None else self.closing_sides,
         }
         vals = {k: v[order].double().cpu().tolist() for k, v in cols.items()}
         return [{k: vals[k][i] for k in cols} for i in range(len(order))]
 
     def cat(self, other: "GraspContacts") -> "GraspContacts":
         """These grasps followed by ``other``'s."""
-        return GraspContacts(**{f.name: torch.cat([getattr(self, f.name), getattr(other, f.name)]) for f in fields(self)})
+
+        def both(name: str) -> Tensor | None:
+            x, y = getattr(self, name), getattr(other, name)
+            if x is None and y is None:
+                return None
+            return torch.cat([self.touch_sides if x is None else x, other.touch_sides if y is None else y])
+
+        return GraspContacts(**{f.name: both(f.name) for f in fields(self)})
 
 
 def in_box(local: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
@@ -156,6 +264,7 @@ def grasp_contacts(
     chunk: int = 128,
     single_view: bool = False,
     sweep_low: Tensor | None = None,
+    capsules: ClosingCapsules | None = None,
 ) -> GraspContacts:
     """Closing-region analysis of TCP-frame poses ``theta (J, 7)`` against the object.
 
@@ -169,6 +278,9 @@ def grasp_contacts(
         single_view: the normals face the sensor of one depth view (a contact whose normal
             faces away from its finger is then on the unseen back of a surface).
         sweep_low: ``(J,)`` lowest height of the closing hand above the table (reported as is).
+        capsules: the closing fingers of a hand whose fingers curl (:func:`closing_capsules`):
+            ``closing_sides`` then counts the sides whose links meet the material between the
+            fingers on their way closed; elsewhere it is ``touch_sides``.
     """
     dev, dt = theta.device, theta.dtype
     J = theta.shape[0]
@@ -177,7 +289,7 @@ def grasp_contacts(
     seen = torch.zeros(P.shape[0], dtype=torch.bool, device=dev)
     seen[:N] = True
     Nrm = torch.cat([normals, torch.zeros(P.shape[0] - N, 3, dtype=dt, device=dev)])
-    out = {k: torch.zeros(J, dtype=dt, device=dev) for k in ("rs", "rsh", "ss", "ts", "al", "sq", "en", "lv", "td", "of")}
+    out = {k: torch.zeros(J, dtype=dt, device=dev) for k in ("rs", "rsh", "ss", "ts", "al", "sq", "en", "lv", "td", "of", "cs")}
     lo_all = torch.stack([hand.x_lo, hand.y_minus, hand.z_palm], -1)
     hi_all = torch.stack([hand.x_hi, hand.y_plus, hand.z_tip], -1)
     for s in range(0, J, chunk):
@@ -250,6 +362,11 @@ def grasp_contacts(
         # the material spans y from −ext[1] to ext[0]: off the middle of the opening, one side
         # touches first and pushes it across before the other closes
         out["of"][s : s + chunk] = torch.where(ts > 1.5, (0.5 * (ext[0] - ext[1]) - hand.centre[pre, 1]).abs(), torch.zeros_like(ss))
+        if capsules is not None:
+            turning = capsules.turning[pre]
+            out["cs"][s : s + chunk] = torch.where(turning, _closing_sides(capsules, pre, pts, reg), ts)
+        else:
+            out["cs"][s : s + chunk] = ts
     return GraspContacts(
         region_seen=out["rs"],
         region_shadow=out["rsh"],
@@ -263,6 +380,7 @@ def grasp_contacts(
         top_down=out["td"],
         sweep_low=sweep_low if sweep_low is not None else torch.full((J,), math.inf, dtype=dt, device=dev),
         offset=out["of"],
+        closing_sides=out["cs"],
     )
 
 

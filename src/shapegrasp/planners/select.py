@@ -388,6 +388,8 @@ def ranking_score(
         + (c.seen_sides < ranking.min_seen_sides).to(dt)
         + (c.sweep_low < -ranking.max_sweep_depth).to(dt)
     )
+    if c.closing_sides is not None and ranking.min_closing_sides > 0:
+        fails = fails + (c.closing_sides < ranking.min_closing_sides).to(dt)
     return score - 1e3 * fails
 
 
@@ -501,7 +503,7 @@ def _add_rolled(pb: Problem, theta, me, cd, loss, score, contacts, ranking, w_co
 
 def contacts_of(pb: Problem, theta: Tensor, preshape: Tensor):
     """:func:`~shapegrasp.planners.contact.grasp_contacts` of TCP-frame poses against R and its shadow."""
-    from shapegrasp.planners.contact import grasp_contacts, hand_geometry
+    from shapegrasp.planners.contact import closing_capsules, grasp_contacts, hand_geometry
 
     hand = hand_geometry(pb.gripper, pb.device, pb.dtype)
     low = None
@@ -517,6 +519,7 @@ def contacts_of(pb: Problem, theta: Tensor, preshape: Tensor):
         pb.com,
         single_view=pb.viewpoint is not None,
         sweep_low=low,
+        capsules=closing_capsules(pb.gripper, pb.device, pb.dtype),
     )
 
 
