@@ -143,7 +143,7 @@ def closing_capsules(gripper, device: torch.device, dtype: torch.dtype = torch.f
     key = (str(device), str(dtype), band)
     if key in cache:
         return cache[key]
-    hand = hand_geometry(gripper, device, torch.float64)
+    hand = hand_geometry(gripper, torch.device("cpu"), torch.float64)  # the grid is built on the host
     centre_y = [float(p.tcp[1] + c) for p, c in zip(gripper.preshapes, hand.centre[:, 1].tolist())]
     sweeps = gripper.finger_sweeps(centre_y)
     out = None
