@@ -27,6 +27,7 @@ from scipy.spatial import cKDTree
 from torch import Tensor
 
 from shapegrasp.geometry import quaternion as Q
+from shapegrasp.geometry.grid import GridSpec, nearest_cell
 from shapegrasp.geometry.normals import estimate_normals
 from shapegrasp.planners.matching import shared_points_local
 
@@ -106,33 +107,32 @@ CLOSING_VOXEL = 0.0025  # m: cells of the grids that say which side's curling fi
 class ClosingCapsules:
     """The finger links of every preshape on their way closed, as capsules in its TCP frame
     (:class:`~shapegrasp.grippers.gripper.FingerSweep`), padded to ``M`` per preshape, and what
-    they reach: ``reach (P, 2, nx, ny, nz)`` cells of a grid from ``origin`` (:data:`CLOSING_VOXEL`)
-    within ``band`` of a link of the +y side's fingers (index 0) or the −y side's (1)."""
+    they reach: ``reach (P, 2, nz, ny, nx)``, the cells of ``grid`` within ``band`` of a link of
+    the +y side's fingers (index 0) or the −y side's (1)."""
 
     a: Tensor  # (P, M, 3) segment ends
     b: Tensor  # (P, M, 3)
     radius: Tensor  # (P, M), 0 for padding
     side: Tensor  # (P, M): +1 / −1 (the side of the opening the link's finger is on), 0 for padding
     turning: Tensor  # (P,) bool: fingers that curl (for the others the box is their sweep)
-    reach: Tensor  # (P, 2, nx, ny, nz) bool
-    origin: Tensor  # (3,) TCP frame, the first cell's corner
-    band: float  # m
+    reach: Tensor  # (P, 2, nz, ny, nx) bool
+    grid: GridSpec  # TCP frame, every preshape's box between the fingers with a cell to spare
 
 
-def _mark_capsule(grid: np.ndarray, lo: np.ndarray, a: np.ndarray, b: np.ndarray, reach: float) -> None:
-    """Set the cells of ``grid`` (from corner ``lo``, :data:`CLOSING_VOXEL`) whose centres lie
-    within ``reach`` of the segment ``a b``: only those of its bounding box are measured."""
-    shape = np.asarray(grid.shape)
-    i0 = np.clip(np.floor((np.minimum(a, b) - reach - lo) / CLOSING_VOXEL).astype(int), 0, shape)
-    i1 = np.clip(np.ceil((np.maximum(a, b) + reach - lo) / CLOSING_VOXEL).astype(int) + 1, 0, shape)
+def _mark_capsule(reach: np.ndarray, spec: GridSpec, a: np.ndarray, b: np.ndarray, radius: float) -> None:
+    """Set the cells of ``reach`` (``(nz, ny, nx)`` over ``spec``) whose centres lie within
+    ``radius`` of the segment ``a b``: only those of its bounding box are measured."""
+    origin, shape = np.asarray(spec.origin), np.asarray(spec.shape)
+    i0 = np.clip(np.ceil((np.minimum(a, b) - radius - origin) / spec.voxel).astype(int), 0, shape)
+    i1 = np.clip(np.floor((np.maximum(a, b) + radius - origin) / spec.voxel).astype(int) + 1, 0, shape)
     if np.any(i1 <= i0):
         return
-    axes = [lo[k] + CLOSING_VOXEL * (np.arange(i0[k], i1[k]) + 0.5) for k in range(3)]
-    c = np.stack(np.meshgrid(*axes, indexing="ij"), -1)  # (nx, ny, nz, 3) cell centres
+    zs, ys, xs = (origin[k] + spec.voxel * np.arange(i0[k], i1[k]) for k in (2, 1, 0))
+    c = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), -1).transpose(2, 1, 0, 3)  # (nz, ny, nx, 3) cell centres
     ab = b - a
     t = np.clip(((c - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
     d2 = (((c - a) - t[..., None] * ab) ** 2).sum(-1)
-    grid[i0[0] : i1[0], i0[1] : i1[1], i0[2] : i1[2]] |= d2 <= reach * reach
+    reach[i0[2] : i1[2], i0[1] : i1[1], i0[0] : i1[0]] |= d2 <= radius * radius
 
 
 def closing_capsules(gripper, device: torch.device, dtype: torch.dtype = torch.float32, band: float = 0.004) -> ClosingCapsules | None:
@@ -158,35 +158,30 @@ def closing_capsules(gripper, device: torch.device, dtype: torch.dtype = torch.f
             m = len(s.radius) if s.turning else 0
             a[i, :m], b[i, :m] = s.a[:m] - p.tcp, s.b[:m] - p.tcp
             r[i, :m], side[i, :m] = s.radius[:m], s.side[:m]
-        # the grid covers every preshape's box between the fingers (what grasp_contacts reads)
+        # every preshape's box between the fingers (the points grasp_contacts reads), a cell to spare
         lo = np.stack([hand.x_lo.numpy(), hand.y_minus.numpy(), hand.z_palm.numpy()], -1).min(0) - CLOSING_VOXEL
         hi = np.stack([hand.x_hi.numpy(), hand.y_plus.numpy(), hand.z_tip.numpy()], -1).max(0) + CLOSING_VOXEL
         shape = np.ceil((hi - lo) / CLOSING_VOXEL).astype(int)
-        reach = np.zeros((P, 2, *shape), dtype=bool)
+        spec = GridSpec(tuple(float(v) for v in lo + 0.5 * CLOSING_VOXEL), CLOSING_VOXEL, tuple(int(n) for n in shape))
+        reach = np.zeros((P, 2, *shape[::-1]), dtype=bool)
         for i in range(P):
             for m in np.nonzero(r[i] > 0)[0]:
-                _mark_capsule(reach[i, 0 if side[i, m] > 0 else 1], lo, a[i, m], b[i, m], r[i, m] + band)
+                _mark_capsule(reach[i, 0 if side[i, m] > 0 else 1], spec, a[i, m], b[i, m], r[i, m] + band)
         t = lambda x: torch.as_tensor(x, dtype=dtype, device=device)  # noqa: E731
         turning = torch.as_tensor([s.turning for s in sweeps], device=device)
-        out = ClosingCapsules(t(a), t(b), t(r), t(side), turning, torch.as_tensor(reach, device=device), t(lo), band)
+        out = ClosingCapsules(t(a), t(b), t(r), t(side), turning, torch.as_tensor(reach, device=device), spec)
     cache[key] = out
     return out
 
 
 def _closing_sides(caps: ClosingCapsules, pre: Tensor, pts: Tensor, reg: Tensor) -> Tensor:
     """``(c,)`` how many sides (0, 1, 2) have a finger link that reaches one of the points ``pts
-    (c, W, 3)`` (where ``reg``) on the way closed (a lookup in :attr:`ClosingCapsules.reach`)."""
-    P, _, nx, ny, nz = caps.reach.shape
-    cell = ((pts - caps.origin) / CLOSING_VOXEL).floor().long()
-    inside = reg & (cell >= 0).all(-1) & (cell[..., 0] < nx) & (cell[..., 1] < ny) & (cell[..., 2] < nz)
-    cell = cell.clamp_min(0)
-    cell = torch.minimum(cell, torch.tensor([nx - 1, ny - 1, nz - 1], device=cell.device))
-    cells = nx * ny * nz
-    flat = (cell[..., 0] * ny + cell[..., 1]) * nz + cell[..., 2] + (2 * cells) * pre[:, None]  # (c, W), the +y side's grid
+    (c, W, 3)`` (where ``reg``: inside the box between the fingers, so inside the grid) on the way
+    closed, a lookup in :attr:`ClosingCapsules.reach`."""
+    cells = int(np.prod(caps.grid.shape))
+    flat = nearest_cell(caps.grid, pts) + (2 * cells) * pre[:, None]  # (c, W) in the +y side's grid
     reach = caps.reach.view(-1)
-    plus = reach[flat] & inside
-    minus = reach[flat + cells] & inside
-    return plus.any(1).to(pts.dtype) + minus.any(1).to(pts.dtype)
+    return (reach[flat] & reg).any(1).to(pts.dtype) + (reach[flat + cells] & reg).any(1).to(pts.dtype)
 
 
 @dataclass
