@@ -47,9 +47,8 @@ class InitConfig:
     """Initial particles (thesis §4.4.1, Figure 4.3)."""
 
     method: str = "fibonacci"  # "fibonacci" (quarter sphere + top-down) or "gmm" (Gaussian mixture)
-    per_preshape: int | None = (
-        30  # initial poses per preshape; Table 4.1: (100 - 6) / 4 + 6 ≈ 30 (None: the gripper's, problem.effective_init)
-    )
+    # initial poses per preshape; Table 4.1: (100 - 6) / 4 + 6 ≈ 30 (None: the gripper's, problem.effective_init)
+    per_preshape: int | None = 30
     top_down: int = 6  # of which straight top-down poses (Table 4.1)
     surface: int = 0  # of which anchored on the object's walls, rims and handles (sampling.surface_init)
     clearance: float = 0.04  # TCP starts this far outside the object's bounding sphere, m
