@@ -40,6 +40,6 @@ def run_options(args: argparse.Namespace):
         raise ConfigError("--workers must be >= 1")
     if not args.planner_config:
         return None
-    from shapegrasp.planners.config import load_config
+    from shapegrasp.planners.config import read_config
 
-    return load_config(args.method, args.planner_config)
+    return read_config(args.method, args.planner_config)

@@ -87,9 +87,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
             raise ConfigError(f"--planner-config given twice for {method}")
         if method not in methods:
             raise ConfigError(f"--planner-config {method}=...: {method} is not in --methods {','.join(methods)}")
-        from shapegrasp.planners.config import load_config
+        from shapegrasp.planners.config import read_config
 
-        planner_configs[method] = load_config(entry_method(method), path)
+        planner_configs[method] = read_config(entry_method(method), path)
     base = EvalConfig(
         gripper=args.gripper,
         objects=args.objects,

@@ -139,7 +139,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from shapegrasp.grippers import load_gripper
     from shapegrasp.io.prepare import prepare
     from shapegrasp.planners import plan
-    from shapegrasp.planners.config import load_config
+    from shapegrasp.planners.config import read_config
 
     device = resolve_device(args.device)
     gripper = load_gripper(args.gripper)
@@ -147,13 +147,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
     viewpoint = np.asarray(args.viewpoint) if args.viewpoint else camera
     crop = (np.asarray(args.crop[:3]), np.asarray(args.crop[3:])) if args.crop else None
     table = _table_arg(args.table)
-    config = load_config(args.method, args.config) if args.config else None
+    config = read_config(args.method, args.config) if args.config else None
     if args.init:
         import dataclasses
 
         from shapegrasp.planners.registry import REGISTRY
 
-        config = REGISTRY.get(args.method).config(config)
+        config = REGISTRY.get(args.method).config(config, gripper)
         if not hasattr(config, "init"):
             raise ConfigError(f"--init applies to sgd-icp, as-icp and hybrid, not {args.method}")
         config = dataclasses.replace(config, init=dataclasses.replace(config.init, method=args.init))

@@ -124,6 +124,9 @@ class GripperDescription:
     particles: dict[str, int] = field(
         default_factory=dict
     )  # initial poses per preshape for a planner method whose config leaves init.per_preshape to the gripper (as-icp: 50)
+    planner: dict[str, dict[str, Any]] = field(
+        default_factory=dict
+    )  # planner options for this hand by method (hybrid: {max_step: 0.02}), under what a planner config sets
     mjcf_angle: str | None = None  # "radian" | "degree": overrides the MJCF's <compiler angle> (MuJoCo's default is degree)
     mjcf_repeated_assets: str | None = None  # "first": an asset name the MJCF defines twice keeps its first definition
     source: str | None = field(default=None, compare=False)  # file the description came from
@@ -164,6 +167,7 @@ class GripperDescription:
         d = self.to_dict()
         d.pop("ranking", None)  # ranking weights change no derived data
         d.pop("particles", None)  # nor do the planners' particle counts
+        d.pop("planner", None)  # nor their options
         h = hashlib.sha256(json.dumps(d, sort_keys=True).encode())
         model_path = resolve_model_path(self.model, self.source)
         for p in sorted(_referenced_files(model_path)):
@@ -322,6 +326,11 @@ def description_from_dict(d: dict[str, Any], source: str | None = None) -> Gripp
             if not isinstance(pt, dict) or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in pt.values()):
                 raise GripperError(f"gripper {name!r}: particles must map planner methods (as-icp, ...) to positive integers")
             kwargs["particles"] = {str(k): int(v) for k, v in pt.items()}
+        if "planner" in d:
+            pl = d["planner"]
+            if not isinstance(pl, dict) or not all(isinstance(v, dict) for v in pl.values()):
+                raise GripperError(f"gripper {name!r}: planner must map planner methods (hybrid, ...) to mappings of their options")
+            kwargs["planner"] = {str(k): dict(v) for k, v in pl.items()}  # the options are checked by the planners
         return GripperDescription(
             name=name,
             model=str(d["model"]),

@@ -15,6 +15,7 @@ The result is cached on disk keyed by a hash of the description and its files.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import sys
@@ -658,8 +659,12 @@ def load_gripper(name_or_desc: str | Path | GripperDescription, use_cache: bool 
     """
     desc = name_or_desc if isinstance(name_or_desc, GripperDescription) else load_description(name_or_desc)
     key = build_key(desc)
-    if use_cache and key in _MEMO:
-        return _MEMO[key]
+    # The on-disk cache is shared by descriptions that differ only in what derives nothing (ranking
+    # weights, particle counts, planner options); the process's memo is not: each description gets
+    # a gripper that carries it.
+    memo = f"{key}-{hashlib.sha256(json.dumps(desc.to_dict(), sort_keys=True, default=str).encode()).hexdigest()[:16]}"
+    if use_cache and memo in _MEMO:
+        return _MEMO[memo]
     path = arrays_path(desc)
     g = _load(desc, path) if use_cache and path.is_file() else None
     if g is None:
@@ -670,7 +675,7 @@ def load_gripper(name_or_desc: str | Path | GripperDescription, use_cache: bool 
             except OSError:
                 pass  # a read-only cache is not an error; the gripper is still usable
     if use_cache:
-        _MEMO[key] = g
+        _MEMO[memo] = g
         if read_summary(desc) is None:
             write_summary(desc, g.summary())
     return g

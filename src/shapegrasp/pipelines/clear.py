@@ -104,9 +104,11 @@ class ClearConfig:
             raise ConfigError(f"area must be positive, got {self.area}")
         if self.max_failures < 1 or self.attempts_per_object < 1:
             raise ConfigError("max_failures and attempts_per_object must be >= 1")
+        from shapegrasp.grippers.description import load_description
         from shapegrasp.planners.registry import REGISTRY
 
-        object.__setattr__(self, "planner", REGISTRY.get(self.method).config(self.planner))
+        # the gripper's own planner options under the run's: the recorded config is the one planned with
+        object.__setattr__(self, "planner", REGISTRY.get(self.method).config(self.planner, load_description(self.gripper)))
 
     @property
     def max_attempts(self) -> int:

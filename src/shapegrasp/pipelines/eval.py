@@ -129,9 +129,11 @@ class EvalConfig:
                 raise ConfigError(f"clutter_area must be positive, got {self.clutter_area}")
             if self.view != "partial":
                 raise ConfigError("scene 'clutter' needs view 'partial' (a depth view of the table)")
+        from shapegrasp.grippers.description import load_description
         from shapegrasp.planners.registry import REGISTRY
 
-        object.__setattr__(self, "planner", REGISTRY.get(self.method).config(self.planner))
+        # the gripper's own planner options under the run's: the recorded config is the one planned with
+        object.__setattr__(self, "planner", REGISTRY.get(self.method).config(self.planner, load_description(self.gripper)))
 
     @property
     def group_elevations(self) -> tuple[float | None, ...]:

@@ -44,7 +44,8 @@ def plan(
         gripper: a built-in name, a description file, or a :class:`~shapegrasp.grippers.Gripper`.
         method: a registered method (:func:`methods`): ``sgd-icp``, ``as-icp``, ``hybrid``,
             ``energy``, ``antipodal``, ``splitpso``, ``random``, ``refined``, ``sim-topdown``.
-        config: an instance of the method's config class, or a mapping of the fields to override.
+        config: an instance of the method's config class (used as is), or a mapping of the fields
+            to override, laid over the options the gripper description gives for the method.
         device: torch device (``cpu`` or ``cuda``).
         seed: seeds every random choice; seeded runs on the CPU are identical.
         check_fit: refuse an object wider than the gripper's opening in every direction when no
@@ -63,8 +64,8 @@ def plan(
     from shapegrasp.io.prepare import PlanningInput, prepare
 
     spec = REGISTRY.get(method)
-    config = spec.config(config)
     g = gripper if isinstance(gripper, Gripper) else load_gripper(gripper)
+    config = spec.config(config, g)
     if not isinstance(scene, PlanningInput):
         scene = prepare(np.asarray(scene, dtype=np.float64), table="auto", seed=seed)
     import torch

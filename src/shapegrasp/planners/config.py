@@ -36,6 +36,7 @@ __all__ = [
     "config_from_dict",
     "config_to_dict",
     "load_config",
+    "read_config",
 ]
 
 
@@ -514,6 +515,14 @@ def config_from_dict(method: str, data: dict[str, Any] | None) -> Any:
 
 
 def load_config(method: str, path: str) -> Any:
+    """The config of planner ``method`` from a YAML file of its options (or of several methods',
+    keyed by method name), missing fields at the class defaults."""
+    return config_from_dict(method, read_config(method, path))
+
+
+def read_config(method: str, path: str) -> dict[str, Any]:
+    """The options of planner ``method`` in a YAML file, as a mapping, checked: what the CLI hands
+    to a run, which lays them over the gripper description's own options for the method."""
     try:
         with open(path) as f:
             data = yaml.safe_load(f) or {}
@@ -523,7 +532,11 @@ def load_config(method: str, path: str) -> Any:
         raise ConfigError(f"cannot parse config {path}: {str(e).splitlines()[0]}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"config {path} must be a mapping of options (YAML), got {type(data).__name__}")
-    return config_from_dict(method, data.get(method, data))
+    data = data.get(method, data)
+    if not isinstance(data, dict):
+        raise ConfigError(f"config {path}: the options of {method} must be a mapping, got {type(data).__name__}")
+    config_from_dict(method, data)  # every mistake found here, with the file's name on it
+    return data
 
 
 def _validate(cfg: Any) -> None:

@@ -48,14 +48,36 @@ class PlannerSpec:
         module, _, func = self.target.partition(":")
         return getattr(importlib.import_module(module), func)
 
-    def config(self, data: dict[str, Any] | Any | None = None) -> Any:
-        """The method's config: an instance given as is, or built from a (partial) mapping."""
+    def config(self, data: dict[str, Any] | Any | None = None, gripper: Any = None) -> Any:
+        """The method's config: an instance given as is, or built from a (partial) mapping.
+
+        ``gripper`` (a :class:`~shapegrasp.grippers.Gripper` or its description): a mapping is
+        laid over the options the gripper description gives for this method (its ``planner``
+        section), so a hand can carry the defaults measured for it; what ``data`` sets wins."""
         if isinstance(data, self.config_class):
             C._validate(data)
             return data
         if data is not None and not isinstance(data, dict):
             raise ConfigError(f"{self.name}: expected a {self.config_class.__name__} or a mapping of options")
+        desc = getattr(gripper, "description", gripper)
+        options = dict(getattr(desc, "planner", None) or {})
+        unknown = sorted(set(options) - set(REGISTRY.names()))
+        if unknown:
+            raise ConfigError(f"gripper {desc.name!r}: planner names unknown method(s) {unknown}; known: {', '.join(REGISTRY.names())}")
+        own = options.get(self.name)
+        if own:
+            data = _merged(own, data or {})
+            where = f"{self.name} (with gripper {desc.name!r}'s planner options {own})"
+            return C.parse_config(self.config_class, data, where)
         return C.parse_config(self.config_class, data, self.name)
+
+
+def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` laid onto ``base``, nested mappings merged key by key."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 class Registry:

@@ -382,8 +382,8 @@ class GraspServer:
         config = header.get("config")
         if config is not None and not isinstance(config, dict):
             raise ProtocolError("'config' must be an object of planner options")
-        cfg = spec.config(config)
         gripper = self._gripper(header.get("gripper", "franka"))
+        cfg = spec.config(config, gripper)
         self._check_budget(method, cfg, gripper)
         seed = header.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:

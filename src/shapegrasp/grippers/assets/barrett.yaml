@@ -29,6 +29,11 @@ ranking: {w_rms: -0.344, w_top_down: 0.975, w_com: -0.163, w_points: 0.367, w_sh
 # (Barrett), 30 each gave 90 or 60 particles against the Franka's 300; more grasped better on
 # household-val (docs/PLANNERS.md, "Initialisation").
 particles: {as-icp: 75}
+# Planner options for this hand, under what a planner config sets. The hybrid's SGD steps clipped
+# to 2 cm / 15 deg, as SGD-ICP's always are: on household-val 162 -> 184 of 256 views (31 won, 9
+# lost; slips on lift 47 -> 16), where the Franka's hybrid lost 4 of 128 with it (docs/PLANNERS.md,
+# "Clipped SGD steps for the Barrett's hybrid").
+planner: {hybrid: {max_step: 0.02}}
 actuation:
   joints: [spread_1, prox_1, prox_2, prox_3]
   closed: {prox_1: 2.44, prox_2: 2.44, prox_3: 2.44}   # spread holds its preshape value
