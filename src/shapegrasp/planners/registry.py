@@ -67,7 +67,7 @@ class PlannerSpec:
         own = options.get(self.name)
         if own:
             data = _merged(own, data or {})
-            where = f"{self.name} (with gripper {desc.name!r}'s planner options {own})"
+            where = f"{self.name} (with the planner options of gripper {desc.name!r}: {own})"
             return C.parse_config(self.config_class, data, where)
         return C.parse_config(self.config_class, data, self.name)
 
