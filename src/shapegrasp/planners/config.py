@@ -535,7 +535,7 @@ def read_config(method: str, path: str) -> dict[str, Any]:
     data = data.get(method, data)
     if not isinstance(data, dict):
         raise ConfigError(f"config {path}: the options of {method} must be a mapping, got {type(data).__name__}")
-    config_from_dict(method, data)  # every mistake found here, with the file's name on it
+    config_from_dict(method, data)  # every mistake found here, before a run starts
     return data
 
 

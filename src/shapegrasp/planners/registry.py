@@ -65,11 +65,10 @@ class PlannerSpec:
         if unknown:
             raise ConfigError(f"gripper {desc.name!r}: planner names unknown method(s) {unknown}; known: {', '.join(REGISTRY.names())}")
         own = options.get(self.name)
-        if own:
-            data = _merged(own, data or {})
-            where = f"{self.name} (with the planner options of gripper {desc.name!r}: {own})"
-            return C.parse_config(self.config_class, data, where)
-        return C.parse_config(self.config_class, data, self.name)
+        if not own:
+            return C.parse_config(self.config_class, data, self.name)
+        where = f"{self.name} (with the planner options of gripper {desc.name!r}: {own})"
+        return C.parse_config(self.config_class, _merged(own, data or {}), where)
 
 
 def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
