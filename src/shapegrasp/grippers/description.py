@@ -127,6 +127,7 @@ class GripperDescription:
     planner: dict[str, dict[str, Any]] = field(
         default_factory=dict
     )  # planner options for this hand by method (hybrid: {max_step: 0.02}), under what a planner config sets
+    hold_model: str | None = None  # safetensors file of the learned hold predictor that orders the best few grasps (planners.hold)
     mjcf_angle: str | None = None  # "radian" | "degree": overrides the MJCF's <compiler angle> (MuJoCo's default is degree)
     mjcf_repeated_assets: str | None = None  # "first": an asset name the MJCF defines twice keeps its first definition
     source: str | None = field(default=None, compare=False)  # file the description came from
@@ -154,7 +155,7 @@ class GripperDescription:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d.pop("source")
-        for key in ("mjcf_angle", "mjcf_repeated_assets"):  # absent when unset: older descriptions hash as before
+        for key in ("mjcf_angle", "mjcf_repeated_assets", "hold_model"):  # absent when unset: older descriptions hash as before
             if d[key] is None:
                 d.pop(key)
         if d["actuation"]["armature"] == 0.0:
@@ -168,6 +169,7 @@ class GripperDescription:
         d.pop("ranking", None)  # ranking weights change no derived data
         d.pop("particles", None)  # nor do the planners' particle counts
         d.pop("planner", None)  # nor their options
+        d.pop("hold_model", None)  # nor the hold model that orders their best grasps
         h = hashlib.sha256(json.dumps(d, sort_keys=True).encode())
         model_path = resolve_model_path(self.model, self.source)
         for p in sorted(_referenced_files(model_path)):
@@ -217,25 +219,31 @@ def resolve_model_path(model: str, source: str | None = None) -> Path:
     none of its dependencies), ``shapegrasp:`` (this package's gripper assets). Other paths are
     taken relative to the description file (``source``), whatever the working directory.
     """
-    prefix, _, rest = model.partition(":")
+    return resolve_asset_path(model, source, (".urdf", ".xml", ".mjcf"), "gripper model", "a URDF (.urdf) or MJCF (.xml) file")
+
+
+def resolve_asset_path(entry: str, source: str | None, suffixes: tuple[str, ...], what: str, kind: str | None = None) -> Path:
+    """A file a description names (its ``model``, its ``hold_model``), as an existing absolute path:
+    the prefixes of :func:`resolve_model_path`, else relative to the description file."""
+    prefix, _, rest = entry.partition(":")
     if rest and prefix in MODEL_PACKAGES:
         base = package_dir(prefix)
         if base is None:
-            raise GripperError(f"gripper model {model!r} needs the {prefix} package, which is not installed: {MODEL_PACKAGES[prefix]}")
+            raise GripperError(f"{what} {entry!r} needs the {prefix} package, which is not installed: {MODEL_PACKAGES[prefix]}")
         path = base / rest
     elif rest and prefix == "shapegrasp":
         path = Path(str(resources.files("shapegrasp.grippers") / "assets")) / rest
     else:
-        path = Path(model).expanduser()
+        path = Path(entry).expanduser()
         if not path.is_absolute():
             base = Path(source).expanduser().absolute().parent if source is not None else Path.cwd()
             path = base / path
     path = path.absolute()
     if not path.is_file():
-        where = f" (relative to the description {source})" if source is not None and ":" not in model else ""
-        raise GripperError(f"gripper model file not found: {path}{where}")
-    if path.suffix.lower() not in (".urdf", ".xml", ".mjcf"):
-        raise GripperError(f"gripper model must be a URDF (.urdf) or MJCF (.xml) file, got {path.name}")
+        where = f" (relative to the description {source})" if source is not None and ":" not in entry else ""
+        raise GripperError(f"{what} file not found: {path}{where}")
+    if path.suffix.lower() not in suffixes:
+        raise GripperError(f"{what} must be {kind or ' or '.join(suffixes)}, got {path.name}")
     return path
 
 
@@ -313,9 +321,11 @@ def description_from_dict(d: dict[str, Any], source: str | None = None) -> Gripp
             kwargs["root_pose"] = _as_tuple(d["root_pose"], 7, "root_pose", name)
         if "grasp_center" in d:
             kwargs["grasp_center"] = _as_tuple(d["grasp_center"], 3, "grasp_center", name)
-        for key in ("mjcf_angle", "mjcf_repeated_assets"):
+        for key in ("mjcf_angle", "mjcf_repeated_assets", "hold_model"):
             if d.get(key) is not None:
                 kwargs[key] = str(d[key])
+        if "hold_model" in kwargs:  # a file that is not there fails with the description, not mid-plan
+            resolve_asset_path(kwargs["hold_model"], source, (".safetensors",), "hold model")
         if "ranking" in d:
             rk = d["ranking"]
             if not isinstance(rk, dict) or not all(str(k).startswith("w_") for k in rk):

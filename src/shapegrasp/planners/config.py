@@ -139,6 +139,7 @@ class RankingConfig:
     advance_candidates: int = 48  # how many of the best candidates are pushed in
     roll_candidates: int = 32  # the best candidates also tried turned about their approach onto the normals they face (0: off)
     roll_min_angle: float = 3.0  # deg: a smaller turn adds no candidate
+    hold_candidates: int = 5  # single views: the best this many free grasps are ordered by the gripper's hold model (0: off; planners.hold)
 
     def weights(self, gripper_weights: dict[str, float] | None = None) -> dict[str, float]:
         """The effective weights: this config's, then the gripper's, then the reference."""
@@ -382,7 +383,8 @@ class SplitPSOConfig:
     occlusion_depth: float = 0.02  # single views: occlusion shadow, m (as the ICP planners)
     occluded_weight: float = 1.0
     occlusion_along: str = "ray"
-    ranking: RankingConfig = field(default_factory=RankingConfig)
+    # the baseline ranks with the contact ranking alone: no learned hold model re-orders its best grasps
+    ranking: RankingConfig = field(default_factory=lambda: RankingConfig(hold_candidates=0))
     init: InitConfig = field(default_factory=lambda: InitConfig(per_preshape=16, top_down=4, surface=4))
 
     @property

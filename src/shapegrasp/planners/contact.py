@@ -222,6 +222,10 @@ class GraspContacts:
         vals = {k: v[order].double().cpu().tolist() for k, v in cols.items()}
         return [{k: vals[k][i] for k in cols} for i in range(len(order))]
 
+    def take(self, index: Tensor) -> "GraspContacts":
+        """These grasps' rows ``index``."""
+        return GraspContacts(**{f.name: None if getattr(self, f.name) is None else getattr(self, f.name)[index] for f in fields(self)})
+
     def cat(self, other: "GraspContacts") -> "GraspContacts":
         """These grasps followed by ``other``'s."""
 

@@ -47,6 +47,7 @@ class Evaluation:
     free: Tensor  # bool: no point of C inside the hand and the hand above the table
     score: Tensor | None = None  # ranking value, higher is better (None: minus the loss)
     contacts: object | None = None  # the GraspContacts of every particle at its final pose (None: not computed)
+    hold: Tensor | None = None  # the hold model's probability that the grasp holds (nan: not predicted; None: no model)
 
 
 def clearance(pb: Problem, theta: Tensor, preshape: Tensor, chunk: int = 64, margin: float = 0.0) -> Tensor:
@@ -473,6 +474,35 @@ def rank_particles(
     return order, Evaluation(loss, me, cd, clear, free, score, final_contacts), checked, theta
 
 
+def hold_order(pb: Problem, theta: Tensor, order: Tensor, ev: Evaluation, score: Tensor, ranking) -> tuple[Tensor, Tensor]:
+    """``order`` (a plan's free grasps, best first) with its first ``ranking.hold_candidates``
+    sorted by the gripper's hold model (:mod:`shapegrasp.planners.hold`), each keeping its tier
+    of the contact ranking's demotions (``score``: −1000 per failed check), and the scores with
+    those grasps' values handed out again in the new order, so that they still fall along the
+    list; ``ev.hold`` gets the predicted probabilities (nan elsewhere). Unchanged for a gripper
+    without a model, the loss ranking, a cloud without a viewpoint (the model learned from single
+    views) or ``0``."""
+    k = 0 if ranking is None or ranking.method == "loss" else int(ranking.hold_candidates)
+    if k <= 0 or pb.viewpoint is None or order.numel() < 2:
+        return order, score
+    from shapegrasp.planners.hold import hold_model_of
+
+    model = hold_model_of(pb.gripper.description)
+    if model is None:
+        return order, score
+    top = order[:k]
+    c = ev.contacts.take(top) if ev.contacts is not None else contacts_of(pb, theta[top], pb.preshape[top])
+    scale = hand_scale(pb.gripper) / REFERENCE_HAND_SCALE
+    logit = model.of_features(ranking_features(ev.matching_error[top], ev.com_distance[top], c, scale))
+    tier = torch.round(score[top] / 1e3)
+    new = top[torch.argsort(-(1e3 * tier + logit.clamp(-100.0, 100.0)), stable=True)]
+    ev.hold = torch.full_like(score, float("nan"))
+    ev.hold[top] = torch.sigmoid(logit).to(score.dtype)
+    score = score.clone()
+    score[new] = torch.sort(score[top], descending=True).values  # tier by tier, as the order runs
+    return torch.cat([new, order[k:]]), score
+
+
 def _add_rolled(pb: Problem, theta, me, cd, loss, score, contacts, ranking, w_com, w_ct, scale, weights):
     """The best ``ranking.roll_candidates`` candidates turned about their approach axis onto the
     normals their fingers face (:func:`~shapegrasp.planners.contact.roll_to_surface`), appended
@@ -553,6 +583,10 @@ def to_grasps(
         quality = ev.contacts.as_dicts(order)  # computed by the ranking for every particle
     else:
         quality = contacts_of(pb, theta[order], pre).as_dicts(torch.arange(len(order), device=theta.device))
+    if ev.hold is not None:
+        for q, p in zip(quality, ev.hold[order].tolist()):
+            if p == p:  # predicted for the best few only
+                q["hold"] = float(p)
     out = []
     for i, j in enumerate(order.tolist()):
         p = pb.gripper.preshapes[int(pre[i])]

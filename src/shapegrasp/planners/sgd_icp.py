@@ -15,7 +15,7 @@ from shapegrasp.planners.config import SGDICPConfig
 from shapegrasp.planners.icp import History, SGDLoop, run_sgd
 from shapegrasp.planners.problem import problem_for
 from shapegrasp.planners.result import PlanResult
-from shapegrasp.planners.select import rank_particles, to_grasps
+from shapegrasp.planners.select import hold_order, rank_particles, to_grasps
 from shapegrasp.planners.stats import PlanStats, StageTimer
 from shapegrasp.planners.warm import WARM_METHODS, particle_state
 
@@ -65,6 +65,7 @@ def finish(
         order, score, energy = rerank[1](theta, order, score)
         if limit:
             order = order[:limit]
+    order, score = hold_order(pb, theta, order, ev, score, getattr(cfg, "ranking", None))
     grasps = to_grasps(pb, theta, order, ev, score, planning_input.T_cloud_plan, energy=energy)
     timer.lap("select")
     stats = PlanStats.of_input(
