@@ -33,19 +33,10 @@ from shapegrasp.planners.select import REFERENCE_HAND_SCALE, hand_scale  # noqa:
 
 
 def read(run_dirs: list[str], scale: float):
-    """Features, outcomes, objects, plan keys and the contact ranking's tiers of every executed grasp."""
-    X, y, obj, plan = rows(run_dirs, scale)
-    tier = []
-    for d in run_dirs:  # the same traversal as rows(): the recorded scores give each grasp's tier
-        for line in (Path(d) / "trials.jsonl").read_text().splitlines():
-            r = json.loads(line)
-            for t in r.get("top_k") or []:
-                src = r["grasp"] if t["rank"] == 0 else t
-                q = src.get("quality") or {}
-                if not q or src.get("matching_error") is None or any(q.get(v) is None for v in ("sweep_low", "offset")):
-                    continue
-                tier.append(round(float(src.get("score", t.get("score", 0.0))) / 1e3))
-    return X, y, obj, plan, np.asarray(tier, dtype=np.float64)
+    """Features, outcomes, objects, plan keys and the contact ranking's tiers (−1 per failed check)
+    of every executed grasp."""
+    X, y, obj, plan, score = rows(run_dirs, scale, with_score=True)
+    return X, y, obj, plan, np.round(score / 1e3)
 
 
 def train(

@@ -30,9 +30,10 @@ from shapegrasp.planners.select import REFERENCE_HAND_SCALE, hand_scale, ranking
 NAMES = list(RANKING_FEATURES)
 
 
-def rows(run_dirs: list[str], scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Features ``(n, F)``, outcomes, object names and plan keys of every executed grasp."""
-    X, y, obj, plan = [], [], [], []
+def rows(run_dirs: list[str], scale: float, with_score: bool = False):
+    """Features ``(n, F)``, outcomes, object names and plan keys of every executed grasp (and,
+    ``with_score``, the score each was ranked by)."""
+    X, y, obj, plan, score = [], [], [], [], []
     for d in run_dirs:
         for line in (Path(d) / "trials.jsonl").read_text().splitlines():
             r = json.loads(line)
@@ -54,7 +55,9 @@ def rows(run_dirs: list[str], scale: float) -> tuple[np.ndarray, np.ndarray, np.
                 y.append(bool(t["success"]))
                 obj.append(r["object"])
                 plan.append(f"{d}|{r['key']}")
-    return np.asarray(X), np.asarray(y, dtype=np.float64), np.asarray(obj), np.asarray(plan)
+                score.append(float(src.get("score", t.get("score", 0.0))))
+    out = (np.asarray(X), np.asarray(y, dtype=np.float64), np.asarray(obj), np.asarray(plan))
+    return (*out, np.asarray(score)) if with_score else out
 
 
 _KEYS = {
