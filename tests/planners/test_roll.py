@@ -98,7 +98,8 @@ def test_turned_copies_join_the_ranking_beside_the_originals(franka):
     inp = prepare(pts, table="z0", viewpoint=cam)
     res = {}
     for rc in (0, 32):
-        cfg = dataclasses.replace(SGDICPConfig(), ranking=RankingConfig(roll_candidates=rc))
+        # the contact ranking alone: the hold model would re-order its best five (test_hold_model.py)
+        cfg = dataclasses.replace(SGDICPConfig(), ranking=RankingConfig(roll_candidates=rc, hold_candidates=0))
         res[rc] = plan(inp, franka, method="sgd-icp", config=cfg, seed=0)
     off, on = res[0], res[32]
     assert on.stats.particles == off.stats.particles  # the particles, not the candidates
