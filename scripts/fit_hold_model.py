@@ -17,6 +17,7 @@ Training is seeded and runs on one thread: the same runs give the same file.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -165,7 +166,7 @@ def main() -> None:
         )
         print(f"wrote {args.dump_check}")
     if args.out:
-        model = HoldModel(**{**model.__dict__, "info": json.dumps(info)})
+        model = dataclasses.replace(model, info=json.dumps(info))
         save_hold_model(model, args.out)
         load_hold_model(args.out)  # reads back
         print(f"wrote {args.out}")

@@ -23,23 +23,12 @@ ROOT = Path(__file__).resolve().parents[2]
 DATA = Path(__file__).parent / "data"
 
 
-def _fit_hold_model():
-    spec = importlib.util.spec_from_file_location("fit_hold_model", ROOT / "scripts" / "fit_hold_model.py")
+def _script(name: str):
+    """A module of ``scripts/`` (not a package), loaded from its file."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
-
-
-def _fit_ranking_module():
-    spec = importlib.util.spec_from_file_location("fit_ranking", ROOT / "scripts" / "fit_ranking.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def _reordered(logit, tier, held, plan):
-    key = 1e3 * tier + np.clip(logit, -100, 100)
-    return sum(int(held[plan == p][np.argmax(key[plan == p])]) for p in np.unique(plan))
 
 
 def test_shipped_franka_model_picks_grasps_that_hold_on_unseen_objects():
@@ -56,7 +45,8 @@ def test_shipped_franka_model_picks_grasps_that_hold_on_unseen_objects():
         logit = model.logits(torch.as_tensor(X)).numpy()
     plans = np.unique(plan_id)
     as_planned = sum(int(held[plan_id == p][0]) for p in plans)
-    assert _reordered(logit, tier, held, plan_id) >= as_planned + 3  # 227 -> 231 of 256 when shipped
+    reordered = round(_script("fit_hold_model").reordered(logit, tier, held, plan_id) * len(plans))  # as the planners order them
+    assert reordered >= as_planned + 3  # 227 -> 231 of 256 when shipped
     pos, neg = logit[held], logit[~held]
     auc = float((pos[:, None] > neg[None, :]).mean())
     assert auc > 0.8
@@ -95,7 +85,7 @@ def test_training_separates_what_holds_and_is_seeded(tmp_path):
     """The training script's ensemble learns a rule that is not linear in the features (a grasp
     holds when its match is good and both sides are seen, or when it is top-down), writes a file
     that reads back to the same predictions, and gives the same weights from the same data."""
-    fit = _fit_hold_model()
+    fit = _script("fit_hold_model")
     names = fit.NAMES
     rng = np.random.default_rng(0)
     X = rng.normal(size=(1300, len(names)))
@@ -106,7 +96,7 @@ def test_training_separates_what_holds_and_is_seeded(tmp_path):
     a, b = fit.train(X[tr], y[tr], **kw), fit.train(X[tr], y[tr], **kw)
     la = fit.logits(a, X[te])
     assert np.array_equal(la, fit.logits(b, X[te]))
-    w, c = _fit_ranking_module().fit(X[tr], y[tr], 1.0)  # the linear ranking's logistic fit, for reference
+    w, c = _script("fit_ranking").fit(X[tr], y[tr], 1.0)  # the linear ranking's logistic fit, for reference
     linear = float((((X[te] @ w + c) > 0) == (y[te] > 0.5)).mean())
     ours = float(((la > 0) == (y[te] > 0.5)).mean())
     assert ours > 0.85 and ours > linear + 0.1  # 0.89 against 0.74 when written
