@@ -11,7 +11,11 @@ the contact ranking kept): cross-validated by object on the training runs, and o
     python scripts/fit_hold_model.py --gripper franka runs/train/as-icp runs/train/sgd-icp \\
         --check runs/val/as-icp runs/val/sgd-icp --out src/shapegrasp/grippers/assets/franka_hold.safetensors
 
-Training is seeded and runs on one thread: the same runs give the same file.
+The model records the kinds of cloud its training runs planned on (their ``view``: ``partial``,
+``full``); the planners apply it to those alone, so a hand may ship one model per kind (the
+Franka's ``franka_hold.safetensors`` and ``franka_hold_full.safetensors``).
+
+Training is seeded and runs on one thread: the same runs give the same tensors.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fit_ranking import NAMES, rows  # noqa: E402
 
 from shapegrasp.grippers import load_gripper  # noqa: E402
-from shapegrasp.planners.hold import HoldModel, load_hold_model, save_hold_model  # noqa: E402
+from shapegrasp.planners.hold import VIEWS, HoldModel, load_hold_model, save_hold_model  # noqa: E402
 from shapegrasp.planners.select import REFERENCE_HAND_SCALE, hand_scale  # noqa: E402
 
 
@@ -40,8 +44,28 @@ def read(run_dirs: list[str], scale: float):
     return X, y, obj, plan, np.round(score / 1e3)
 
 
+def views_of(run_dirs: list[str]) -> tuple[str, ...]:
+    """The kinds of cloud (``partial``, ``full``) the runs planned on, from their run.json."""
+    seen = set()
+    for d in run_dirs:
+        try:
+            seen.add(json.loads((Path(d) / "run.json").read_text())["config"]["view"])
+        except (OSError, ValueError, KeyError) as e:
+            raise SystemExit(f"error: {d} is not an eval run with a run.json naming its view ({type(e).__name__})") from None
+    return tuple(v for v in VIEWS if v in seen)
+
+
 def train(
-    X: np.ndarray, y: np.ndarray, members: int, hidden: int, epochs: int, weight_decay: float, lr: float, gripper: str, info: dict
+    X: np.ndarray,
+    y: np.ndarray,
+    members: int,
+    hidden: int,
+    epochs: int,
+    weight_decay: float,
+    lr: float,
+    gripper: str,
+    info: dict,
+    views: tuple[str, ...] = ("partial",),
 ) -> HoldModel:
     """Full-batch Adam on the binary cross-entropy, one seeded perceptron per member."""
     mu, sd = X.mean(0), X.std(0)
@@ -82,6 +106,7 @@ def train(
         w3,
         b3,
         gripper,
+        views,
         json.dumps(info),
     )
 
@@ -120,6 +145,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     scale = hand_scale(load_gripper(args.gripper)) / REFERENCE_HAND_SCALE
+    views = views_of(args.runs)
     X, y, obj, plan, tier = read(args.runs, scale)
     if len(y) == 0 or y.min() == y.max():
         raise SystemExit("error: the runs hold no executed grasps of both outcomes (were they made with --execute-top?)")
@@ -140,7 +166,7 @@ def main() -> None:
             cv[te] = logits(train(X[~te], y[~te], gripper=args.gripper, info={}, **hp), X[te])
         info["cv_top1_reordered"] = round(reordered(cv, tier, y, plan), 4)
         print(f"cross-validated by object ({args.folds} folds): top-1 {100 * info['cv_top1_reordered']:.1f} % re-ordered")
-    model = train(X, y, gripper=args.gripper, info=info, **hp)
+    model = train(X, y, gripper=args.gripper, info=info, views=views, **hp)
     for d in args.check:
         Xc, yc, _, pc, tc = read([d], scale)
         t1, b = summary(yc, pc)

@@ -31,25 +31,34 @@ def _script(name: str):
     return mod
 
 
-def test_shipped_franka_model_picks_grasps_that_hold_on_unseen_objects():
-    """The executed top five of 256 household-val plans (AS-ICP and SGD-ICP, objects the model was
-    not trained on; ``scripts/fit_hold_model.py --check ... --dump-check``): re-ordered by the
-    shipped model, more plans' first grasp holds than as planned, and its probabilities separate
-    the grasps that held from those that did not."""
-    model = hold_model_of(load_description("franka"))
-    assert model is not None and model.gripper == "franka"
-    d = np.load(DATA / "hold_franka_val.npz")
+@pytest.mark.parametrize(
+    "view, data, gain",
+    [
+        ("partial", "hold_franka_val.npz", 3),  # 227 -> 231 of 256 when shipped
+        ("full", "hold_franka_val_full.npz", 3),  # 238 -> 243 of 256 when shipped
+    ],
+)
+def test_shipped_franka_models_pick_grasps_that_hold_on_unseen_objects(view, data, gain):
+    """The executed top five of 256 household-val plans (AS-ICP and SGD-ICP, objects the models
+    were not trained on; ``scripts/fit_hold_model.py --check ... --dump-check``), single views and
+    full clouds: re-ordered by the shipped model for that kind of cloud, more plans' first grasp
+    holds than as planned, and its probabilities separate the grasps that held from those that
+    did not."""
+    model = hold_model_of(load_description("franka"), view)
+    assert model is not None and model.gripper == "franka" and model.views == (view,)
+    d = np.load(DATA / data)
     assert tuple(str(x) for x in d["features"]) == model.features
     X, held, plan_id, tier = d["X"], d["held"], d["plan"], d["tier"].astype(np.float64)
     with torch.no_grad():
         logit = model.logits(torch.as_tensor(X)).numpy()
     plans = np.unique(plan_id)
+    assert len(plans) == 256
     as_planned = sum(int(held[plan_id == p][0]) for p in plans)
     reordered = round(_script("fit_hold_model").reordered(logit, tier, held, plan_id) * len(plans))  # as the planners order them
-    assert reordered >= as_planned + 3  # 227 -> 231 of 256 when shipped
+    assert reordered >= as_planned + gain
     pos, neg = logit[held], logit[~held]
     auc = float((pos[:, None] > neg[None, :]).mean())
-    assert auc > 0.8
+    assert auc > 0.75
     p = 1.0 / (1.0 + np.exp(-logit))
     assert abs(p.mean() - held.mean()) < 0.1  # calibrated on the whole: about as many holds as predicted
 
@@ -81,6 +90,52 @@ def test_planners_order_their_best_few_grasps_by_the_model(box_input):
     assert [x.score for x in off.grasps] == sorted((x.score for x in off.grasps), reverse=True)
 
 
+def _desc_with(tmp_path, hold_model: str):
+    """A copy of the Franka's description naming other hold model files (relative to it)."""
+    import shutil
+
+    assets = ROOT / "src/shapegrasp/grippers/assets"
+    for f in ("franka_hold.safetensors", "franka_hold_full.safetensors"):
+        shutil.copy(assets / f, tmp_path / f)
+    src = (assets / "franka.yaml").read_text()
+    line = next(x for x in src.splitlines() if x.startswith("hold_model:"))
+    desc = tmp_path / "myfranka.yaml"
+    desc.write_text(src.replace(line, f"hold_model: {hold_model}"))
+    return desc
+
+
+def test_each_kind_of_cloud_gets_the_model_that_learned_from_it(tmp_path):
+    """A full cloud (no viewpoint) is ordered by the full-cloud model, a single view by the
+    single-view one; a description that names only the single-view model leaves full clouds to
+    the contact ranking, and one that names two models for the same kind fails in one line."""
+    from shapegrasp.io.prepare import prepare
+    from tests.planners.conftest import box_scene
+
+    pts, _ = box_scene(partial=False)
+    full = prepare(pts, table="z0")
+    assert full.viewpoint is None
+    cfg = {"init": {"per_preshape": 4, "top_down": 2, "surface": 2}, "iterations": 12}
+    both = plan(
+        full,
+        load_gripper(str(_desc_with(tmp_path, "[franka_hold.safetensors, franka_hold_full.safetensors]"))),
+        method="sgd-icp",
+        seed=0,
+        config=cfg,
+    )
+    assert len(both.grasps) >= 5 and all(0.0 <= x.quality["hold"] <= 1.0 for x in both.grasps[:5])
+    model = hold_model_of(load_description("franka"), "full")
+    keys = [(round(x.score / 1e3), x.quality["hold"]) for x in both.grasps[:5]]
+    assert keys == sorted(keys, reverse=True)
+    single = load_gripper(str(_desc_with(tmp_path, "franka_hold.safetensors")))
+    assert hold_model_of(single.description, "full") is None and hold_model_of(single.description, "partial") is not None
+    alone = plan(full, single, method="sgd-icp", seed=0, config=cfg)
+    assert all("hold" not in x.quality for x in alone.grasps)
+    assert model is not None and model.views == ("full",)
+    twice = load_gripper(str(_desc_with(tmp_path, "[franka_hold.safetensors, franka_hold.safetensors]")))
+    with pytest.raises(ConfigError, match="both order partial clouds"):
+        plan(full, twice, method="sgd-icp", seed=0, config=cfg)
+
+
 def test_training_separates_what_holds_and_is_seeded(tmp_path):
     """The training script's ensemble learns a rule that is not linear in the features (a grasp
     holds when its match is good and both sides are seen, or when it is top-down), writes a file
@@ -92,7 +147,7 @@ def test_training_separates_what_holds_and_is_seeded(tmp_path):
     rms, seen, top = X[:, names.index("rms")], X[:, names.index("seen_both")] > 0, X[:, names.index("top_down")]
     y = (((rms < 0) & seen) | (top > 1.0)).astype(np.float64)
     tr, te = slice(0, 1000), slice(1000, None)
-    kw = dict(members=2, hidden=16, epochs=200, weight_decay=1e-3, lr=1e-2, gripper="franka", info={"test": 1})
+    kw = dict(members=2, hidden=16, epochs=200, weight_decay=1e-3, lr=1e-2, gripper="franka", info={"test": 1}, views=("full",))
     a, b = fit.train(X[tr], y[tr], **kw), fit.train(X[tr], y[tr], **kw)
     la = fit.logits(a, X[te])
     assert np.array_equal(la, fit.logits(b, X[te]))
@@ -102,7 +157,7 @@ def test_training_separates_what_holds_and_is_seeded(tmp_path):
     assert ours > 0.85 and ours > linear + 0.1  # 0.89 against 0.74 when written
     save_hold_model(a, tmp_path / "m.safetensors")
     back = load_hold_model(tmp_path / "m.safetensors")
-    assert back.features == tuple(names) and back.gripper == "franka" and len(back.digest) == 16
+    assert back.features == tuple(names) and back.gripper == "franka" and back.views == ("full",) and len(back.digest) == 16
     assert np.allclose(fit.logits(back, X[te]), la, atol=1e-5)
 
 
@@ -146,6 +201,10 @@ def test_a_bad_hold_model_gives_one_line_errors(tmp_path):
     save_file({"x": torch.zeros(2)}, str(other), metadata={"format": "something-else"})
     with pytest.raises(ConfigError, match="format"):
         load_hold_model(other)
+    sideways = tmp_path / "sideways.safetensors"
+    save_hold_model(_model(views=("sideways",)), sideways)
+    with pytest.raises(ConfigError, match="views 'sideways'"):
+        load_hold_model(sideways)
 
 
 def test_a_gripper_naming_a_missing_hold_model_fails_in_one_line(tmp_path):

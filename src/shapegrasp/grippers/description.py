@@ -127,7 +127,9 @@ class GripperDescription:
     planner: dict[str, dict[str, Any]] = field(
         default_factory=dict
     )  # planner options for this hand by method (hybrid: {max_step: 0.02}), under what a planner config sets
-    hold_model: str | None = None  # safetensors file of the learned hold predictor that orders the best few grasps (planners.hold)
+    hold_model: str | tuple[str, ...] | None = (
+        None  # safetensors file(s) of the learned hold predictors that order the best few grasps (planners.hold; one per kind of cloud)
+    )
     mjcf_angle: str | None = None  # "radian" | "degree": overrides the MJCF's <compiler angle> (MuJoCo's default is degree)
     mjcf_repeated_assets: str | None = None  # "first": an asset name the MJCF defines twice keeps its first definition
     source: str | None = field(default=None, compare=False)  # file the description came from
@@ -321,11 +323,19 @@ def description_from_dict(d: dict[str, Any], source: str | None = None) -> Gripp
             kwargs["root_pose"] = _as_tuple(d["root_pose"], 7, "root_pose", name)
         if "grasp_center" in d:
             kwargs["grasp_center"] = _as_tuple(d["grasp_center"], 3, "grasp_center", name)
-        for key in ("mjcf_angle", "mjcf_repeated_assets", "hold_model"):
+        for key in ("mjcf_angle", "mjcf_repeated_assets"):
             if d.get(key) is not None:
                 kwargs[key] = str(d[key])
-        if "hold_model" in kwargs:  # a file that is not there fails with the description, not mid-plan
-            resolve_asset_path(kwargs["hold_model"], source, (".safetensors",), "hold model")
+        hm = d.get("hold_model")
+        if hm is not None:
+            if isinstance(hm, (list, tuple)) and hm and all(isinstance(x, str) for x in hm):
+                kwargs["hold_model"] = tuple(hm) if len(hm) > 1 else hm[0]
+            elif isinstance(hm, str):
+                kwargs["hold_model"] = hm
+            else:
+                raise GripperError(f"gripper {name!r}: hold_model must be a file or a list of files")
+            for entry in (hm,) if isinstance(hm, str) else hm:  # a file that is not there fails with the description, not mid-plan
+                resolve_asset_path(entry, source, (".safetensors",), "hold model")
         if "ranking" in d:
             rk = d["ranking"]
             if not isinstance(rk, dict) or not all(str(k).startswith("w_") for k in rk):

@@ -154,17 +154,17 @@ class EvalConfig:
 
 def gripper_ranking(gripper: str) -> dict[str, float | str]:
     """The ranking weights the planners use with ``gripper`` where the planner config sets none:
-    its description's fitted ones over the reference, and the digest of its hold model if it
-    names one (part of a run's identity, since they are not in the planner config)."""
+    its description's fitted ones over the reference, and the digests of its hold models if it
+    names any (part of a run's identity, since they are not in the planner config)."""
     from shapegrasp.grippers.description import load_description
     from shapegrasp.planners.config import RankingConfig
-    from shapegrasp.planners.hold import hold_model_of
+    from shapegrasp.planners.hold import hold_models_of
 
     desc = load_description(gripper)
     out: dict[str, float | str] = dict(RankingConfig().weights(desc.ranking))
-    model = hold_model_of(desc)
-    if model is not None:
-        out["hold_model"] = model.digest
+    models = hold_models_of(desc)
+    if models:
+        out["hold_model"] = "+".join(m.digest for m in models)
     return out
 
 

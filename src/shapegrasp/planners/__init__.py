@@ -67,9 +67,9 @@ def plan(
     g = gripper if isinstance(gripper, Gripper) else load_gripper(gripper)
     config = spec.config(config, g)
     if getattr(getattr(config, "ranking", None), "hold_candidates", 0) > 0:
-        from shapegrasp.planners.hold import hold_model_of
+        from shapegrasp.planners.hold import hold_models_of
 
-        hold_model_of(g.description)  # a missing or bad file fails here, before any planning
+        hold_models_of(g.description)  # a missing or bad file fails here, before any planning
     if not isinstance(scene, PlanningInput):
         scene = prepare(np.asarray(scene, dtype=np.float64), table="auto", seed=seed)
     import torch

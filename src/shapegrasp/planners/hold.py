@@ -13,8 +13,10 @@ contact ranking's demotions: a grasp that fails a check stays below every one th
 A model that chose among all of a plan's candidates would move ones it never saw to the top
 (docs/PLANNERS.md, "Tried and not kept: interactions of the features").
 
-The weights live in a safetensors file that a gripper description names (``hold_model:``), with
-the feature names, the hand it was trained for and the training data in its metadata.
+The weights live in a safetensors file that a gripper description names (``hold_model:``, a file
+or a list of them), with the feature names, the hand it was trained for, the kinds of cloud it
+learned from (``views``: single views, full clouds; the planners apply a model to those alone) and
+the training data in its metadata.
 """
 
 from __future__ import annotations
@@ -29,9 +31,10 @@ from torch import Tensor
 
 from shapegrasp.errors import ConfigError
 
-__all__ = ["HoldModel", "load_hold_model", "save_hold_model", "hold_model_of", "HOLD_FORMAT"]
+__all__ = ["HoldModel", "load_hold_model", "save_hold_model", "hold_model_of", "hold_models_of", "HOLD_FORMAT", "VIEWS"]
 
 HOLD_FORMAT = "shapegrasp-hold-1"  # the metadata's `format`: the layout below
+VIEWS = ("partial", "full")  # the clouds a model learned from: single views (with a viewpoint), full clouds
 
 
 @dataclass(frozen=True)
@@ -40,7 +43,8 @@ class HoldModel:
 
     Tensors (float32): ``mean``, ``std`` ``(F,)``; ``w1 (E, F, H)``, ``b1 (E, H)``, ``w2 (E, H,
     H)``, ``b2 (E, H)``, ``w3 (E, H)``, ``b3 (E,)``. ``features`` names the ``F`` inputs in order
-    (keys of :func:`~shapegrasp.planners.select.ranking_features`).
+    (keys of :func:`~shapegrasp.planners.select.ranking_features`); ``views`` the kinds of cloud
+    it learned from (:data:`VIEWS`), the only ones the planners apply it to.
     """
 
     features: tuple[str, ...]
@@ -53,6 +57,7 @@ class HoldModel:
     w3: Tensor
     b3: Tensor
     gripper: str = ""
+    views: tuple[str, ...] = ("partial",)
     info: str = "{}"  # JSON: how it was trained (runs, command, cross-validation)
     digest: str = ""  # sha256 of the file's bytes, first 16 hex digits (a run's identity records it)
 
@@ -76,7 +81,13 @@ _TENSORS = ("mean", "std", "w1", "b1", "w2", "b2", "w3", "b3")
 def save_hold_model(model: HoldModel, path: str | Path) -> None:
     from safetensors.torch import save_file
 
-    meta = {"format": HOLD_FORMAT, "features": ",".join(model.features), "gripper": model.gripper, "info": model.info}
+    meta = {
+        "format": HOLD_FORMAT,
+        "features": ",".join(model.features),
+        "gripper": model.gripper,
+        "views": ",".join(model.views),
+        "info": model.info,
+    }
     save_file({k: getattr(model, k).detach().to(torch.float32).contiguous() for k in _TENSORS}, str(path), metadata=meta)
 
 
@@ -115,6 +126,9 @@ def load_hold_model(path: str | Path) -> HoldModel:
     unknown = [x for x in features if x not in RANKING_FEATURES]
     if not features or unknown:
         raise ConfigError(f"hold model {p}: unknown ranking features {unknown or '(none named)'}; known: {', '.join(RANKING_FEATURES)}")
+    views = tuple(x for x in meta.get("views", "partial").split(",") if x)
+    if not views or any(v not in VIEWS for v in views):
+        raise ConfigError(f"hold model {p}: views {meta.get('views')!r}, expected some of {', '.join(VIEWS)}")
     t = {k: tensors[k].to(torch.float32) for k in _TENSORS}
     F = len(features)
     E, Fw, H = t["w1"].shape if t["w1"].dim() == 3 else (0, 0, 0)
@@ -129,16 +143,33 @@ def load_hold_model(path: str | Path) -> HoldModel:
     except ValueError:
         raise ConfigError(f"hold model {p}: its metadata 'info' is not JSON") from None
     digest = hashlib.sha256(p.read_bytes()).hexdigest()[:16]
-    model = HoldModel(features, **t, gripper=meta.get("gripper", ""), info=meta.get("info", "{}"), digest=digest)
+    model = HoldModel(features, **t, gripper=meta.get("gripper", ""), views=views, info=meta.get("info", "{}"), digest=digest)
     _MEMO[key] = model
     return model
 
 
-def hold_model_of(description) -> HoldModel | None:
-    """The hold model a gripper description names (``hold_model``), or None."""
-    entry = getattr(description, "hold_model", None)
-    if not entry:
-        return None
+def hold_models_of(description) -> tuple[HoldModel, ...]:
+    """The hold models a gripper description names (``hold_model``: a file or a list of them), each
+    for the kinds of cloud it learned from; one-line :class:`~shapegrasp.errors.ConfigError` when
+    two of them cover the same kind."""
+    entries = getattr(description, "hold_model", None) or ()
+    if isinstance(entries, str):
+        entries = (entries,)
+    if not entries:
+        return ()
     from shapegrasp.grippers.description import resolve_asset_path
 
-    return load_hold_model(resolve_asset_path(entry, description.source, (".safetensors",), "hold model"))
+    models = tuple(load_hold_model(resolve_asset_path(e, description.source, (".safetensors",), "hold model")) for e in entries)
+    covered: dict[str, str] = {}
+    for entry, model in zip(entries, models, strict=True):
+        for view in model.views:
+            if view in covered:
+                raise ConfigError(f"gripper {description.name!r}: hold models {covered[view]} and {entry} both order {view} clouds")
+            covered[view] = entry
+    return models
+
+
+def hold_model_of(description, view: str = "partial") -> HoldModel | None:
+    """The hold model a gripper description names for ``view`` clouds (``partial``: a single view,
+    ``full``), or None."""
+    return next((m for m in hold_models_of(description) if view in m.views), None)

@@ -480,14 +480,14 @@ def hold_order(pb: Problem, theta: Tensor, order: Tensor, ev: Evaluation, score:
     of the contact ranking's demotions (``score``: −1000 per failed check), and the scores with
     those grasps' values handed out again in the new order, so that they still fall along the
     list; ``ev.hold`` gets the predicted probabilities (nan elsewhere). Unchanged for a gripper
-    without a model, the loss ranking, a cloud without a viewpoint (the model learned from single
-    views) or ``0``."""
+    without a model, the loss ranking, a kind of cloud the model did not learn from (``views``: a
+    single view has a viewpoint, a full cloud none) or ``0``."""
     k = 0 if ranking is None or ranking.method == "loss" else int(ranking.hold_candidates)
-    if k <= 0 or pb.viewpoint is None or order.numel() < 2:
+    if k <= 0 or order.numel() < 2:
         return order, score
     from shapegrasp.planners.hold import hold_model_of
 
-    model = hold_model_of(pb.gripper.description)
+    model = hold_model_of(pb.gripper.description, "partial" if pb.viewpoint is not None else "full")
     if model is None:
         return order, score
     top = order[:k]

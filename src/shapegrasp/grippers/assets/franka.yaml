@@ -14,10 +14,11 @@ full_voxel: 0.006
 sdf_voxel: 0.0025
 max_opening: 0.08
 friction: 1.0
-# The learned hold predictor that orders the planners' five best grasps on single views
-# (shapegrasp.planners.hold; trained by scripts/fit_hold_model.py on the executed top five of
-# 768 AS-ICP and SGD-ICP plans on household-train; docs/PLANNERS.md, "The hold model").
-hold_model: shapegrasp:franka_hold.safetensors
+# The learned hold predictors that order the planners' five best grasps, one for single views and
+# one for full clouds (shapegrasp.planners.hold; trained by scripts/fit_hold_model.py on the
+# executed top five of 768 AS-ICP and SGD-ICP plans on household-train each; docs/PLANNERS.md,
+# "The hold model").
+hold_model: [shapegrasp:franka_hold.safetensors, shapegrasp:franka_hold_full.safetensors]
 actuation:
   joints: [panda_finger_joint1]
   closed: {panda_finger_joint1: -0.03}   # past the 0 limit: a nearly constant 40-60 N squeeze at any width
