@@ -32,20 +32,21 @@ def _script(name: str):
 
 
 @pytest.mark.parametrize(
-    "view, data, gain",
+    "gripper, view, data, gain",
     [
-        ("partial", "hold_franka_val.npz", 3),  # 227 -> 231 of 256 when shipped
-        ("full", "hold_franka_val_full.npz", 3),  # 238 -> 243 of 256 when shipped
+        ("franka", "partial", "hold_franka_val.npz", 3),  # 227 -> 231 of 256 when shipped
+        ("franka", "full", "hold_franka_val_full.npz", 3),  # 238 -> 243 of 256 when shipped
+        ("kg3", "partial", "hold_kg3_val.npz", 2),  # 184 -> 187 of 256 when shipped
     ],
 )
-def test_shipped_franka_models_pick_grasps_that_hold_on_unseen_objects(view, data, gain):
+def test_shipped_models_pick_grasps_that_hold_on_unseen_objects(gripper, view, data, gain):
     """The executed top five of 256 household-val plans (AS-ICP and SGD-ICP, objects the models
     were not trained on; ``scripts/fit_hold_model.py --check ... --dump-check``), single views and
-    full clouds: re-ordered by the shipped model for that kind of cloud, more plans' first grasp
-    holds than as planned, and its probabilities separate the grasps that held from those that
-    did not."""
-    model = hold_model_of(load_description("franka"), view)
-    assert model is not None and model.gripper == "franka" and model.views == (view,)
+    full clouds: re-ordered by the shipped model for that hand and kind of cloud, more plans'
+    first grasp holds than as planned, and its probabilities separate the grasps that held from
+    those that did not."""
+    model = hold_model_of(load_description(gripper), view)
+    assert model is not None and model.gripper == gripper and model.views == (view,)
     d = np.load(DATA / data)
     assert tuple(str(x) for x in d["features"]) == model.features
     X, held, plan_id, tier = d["X"], d["held"], d["plan"], d["tier"].astype(np.float64)
@@ -58,7 +59,7 @@ def test_shipped_franka_models_pick_grasps_that_hold_on_unseen_objects(view, dat
     assert reordered >= as_planned + gain
     pos, neg = logit[held], logit[~held]
     auc = float((pos[:, None] > neg[None, :]).mean())
-    assert auc > 0.75
+    assert auc > 0.85  # 0.96, 0.98 and 0.90 when shipped
     p = 1.0 / (1.0 + np.exp(-logit))
     assert abs(p.mean() - held.mean()) < 0.1  # calibrated on the whole: about as many holds as predicted
 

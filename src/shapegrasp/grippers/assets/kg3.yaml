@@ -26,6 +26,10 @@ ranking: {w_rms: -0.604, w_top_down: 5.752, w_com: -0.168, w_points: 0.243, w_sh
 # (Barrett), 30 each gave 90 or 60 particles against the Franka's 300; more grasped better on
 # household-val (docs/PLANNERS.md, "Initialisation").
 particles: {as-icp: 50}
+# The learned hold predictor that orders the planners' five best grasps on single views
+# (shapegrasp.planners.hold; trained by scripts/fit_hold_model.py on the executed top five of
+# 766 AS-ICP and SGD-ICP plans on household-train; docs/PLANNERS.md, "The hold model").
+hold_model: shapegrasp:kg3_hold.safetensors
 actuation:
   joints: [finger_1, finger_2, finger_3]
   closed: {finger_1: 1.35, finger_2: 1.35, finger_3: 1.35}
