@@ -127,9 +127,8 @@ class GripperDescription:
     planner: dict[str, dict[str, Any]] = field(
         default_factory=dict
     )  # planner options for this hand by method (hybrid: {max_step: 0.02}), under what a planner config sets
-    hold_model: str | tuple[str, ...] | None = (
-        None  # safetensors file(s) of the learned hold predictors that order the best few grasps (planners.hold; one per kind of cloud)
-    )
+    # safetensors file(s) of the learned hold predictors that order the best few grasps (planners.hold; one per kind of cloud)
+    hold_model: str | tuple[str, ...] | None = None
     mjcf_angle: str | None = None  # "radian" | "degree": overrides the MJCF's <compiler angle> (MuJoCo's default is degree)
     mjcf_repeated_assets: str | None = None  # "first": an asset name the MJCF defines twice keeps its first definition
     source: str | None = field(default=None, compare=False)  # file the description came from
