@@ -128,7 +128,7 @@ class GripperDescription:
         default_factory=dict
     )  # planner options for this hand by method (hybrid: {max_step: 0.02}), under what a planner config sets
     # safetensors file(s) of the learned hold predictors that order the best few grasps (planners.hold; one per kind of cloud)
-    hold_model: str | tuple[str, ...] | None = None
+    hold_model: tuple[str, ...] = ()
     mjcf_angle: str | None = None  # "radian" | "degree": overrides the MJCF's <compiler angle> (MuJoCo's default is degree)
     mjcf_repeated_assets: str | None = None  # "first": an asset name the MJCF defines twice keeps its first definition
     source: str | None = field(default=None, compare=False)  # file the description came from
@@ -157,7 +157,7 @@ class GripperDescription:
         d = asdict(self)
         d.pop("source")
         for key in ("mjcf_angle", "mjcf_repeated_assets", "hold_model"):  # absent when unset: older descriptions hash as before
-            if d[key] is None:
+            if d[key] is None or d[key] == ():
                 d.pop(key)
         if d["actuation"]["armature"] == 0.0:
             d["actuation"].pop("armature")
@@ -327,13 +327,11 @@ def description_from_dict(d: dict[str, Any], source: str | None = None) -> Gripp
                 kwargs[key] = str(d[key])
         hm = d.get("hold_model")
         if hm is not None:
-            if isinstance(hm, (list, tuple)) and hm and all(isinstance(x, str) for x in hm):
-                kwargs["hold_model"] = tuple(hm) if len(hm) > 1 else hm[0]
-            elif isinstance(hm, str):
-                kwargs["hold_model"] = hm
-            else:
+            hm = (hm,) if isinstance(hm, str) else hm
+            if not isinstance(hm, (list, tuple)) or not hm or not all(isinstance(x, str) for x in hm):
                 raise GripperError(f"gripper {name!r}: hold_model must be a file or a list of files")
-            for entry in (hm,) if isinstance(hm, str) else hm:  # a file that is not there fails with the description, not mid-plan
+            kwargs["hold_model"] = tuple(hm)
+            for entry in hm:  # a file that is not there fails with the description, not mid-plan
                 resolve_asset_path(entry, source, (".safetensors",), "hold model")
         if "ranking" in d:
             rk = d["ranking"]

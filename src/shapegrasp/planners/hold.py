@@ -152,9 +152,7 @@ def hold_models_of(description) -> tuple[HoldModel, ...]:
     """The hold models a gripper description names (``hold_model``: a file or a list of them), each
     for the kinds of cloud it learned from; one-line :class:`~shapegrasp.errors.ConfigError` when
     two of them cover the same kind."""
-    entries = getattr(description, "hold_model", None) or ()
-    if isinstance(entries, str):
-        entries = (entries,)
+    entries = getattr(description, "hold_model", ())
     if not entries:
         return ()
     from shapegrasp.grippers.description import resolve_asset_path
